@@ -1,0 +1,98 @@
+"""The closed-loop static equilibrium used as initial state (model-notes 4.8)."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array, ArrayLike, Float
+
+from ._commands import AbstractCommand
+from ._dynamics import table_forces
+from ._kinematics import actuator_frames, actuator_lengths, rotation_matrix
+from ._params import Params
+from ._state import State
+
+A6 = Float[Array, "6"]
+
+
+def static_pressures(
+    params: Params, command: AbstractCommand, pose: Float[Array, "6"], t0: ArrayLike
+) -> tuple[A6, A6]:
+    """(l_p, p1) at rest at `pose`: leg forces balancing gravity and the external load.
+
+    sum_i F_i J_i = -(gravity + external); at rest eq 40 gives p2 = -p1, so p1 = F/(A_1+A_2)
+    (no friction: C_F = 0 at zero velocity).
+    """
+    A = rotation_matrix(pose[3:])
+    frames = actuator_frames(params, pose[:3], A)
+    F_ext, M_ext = command.external(t0)
+    zero3 = jnp.zeros(3)
+    load = table_forces(params, frames, A, zero3, zero3, jnp.zeros(6), F_ext, M_ext)
+    F = jnp.linalg.solve(frames.J.T, -load)
+    return frames.l_p, F / (params.hydraulics.A_1 + params.hydraulics.A_2)
+
+
+def initial_state(
+    params: Params,
+    command: AbstractCommand,
+    t0: ArrayLike = 0.0,
+    *,
+    mode: str = "equilibrium",
+) -> State:
+    """The closed-loop static equilibrium for the command frozen at `t0` with zero rate.
+
+    At rest: v = omega = 0, bending zero, p1 = -p2 balancing gravity and the external load,
+    valve flow Q0 = 2 (K_c + C_p) p1 replacing the leakage, filters at DC (x_s = l_p,
+    xdot_s = 0, a0 = K_pf (p1 - p2), a1 = 0, e = Q0/K_g, Qdot0 = 0).
+
+    **Arguments:**
+    - `mode`: `"equilibrium"` (default) also solves the pose (Newton, optimistix) so that
+      K_f (l_c(t0) - l_p) = Q0/K_g for every leg: the table sits below the command by the
+      leakage droop and the vector field of the frozen command is zero to round-off.
+      `"command_pose"` puts the table exactly on the commanded pose (not an equilibrium).
+
+    **Returns:** a `State`.  Differentiable with respect to `params` (implicit function
+    theorem through the root find).
+    """
+    t0 = jnp.asarray(t0, dtype=jnp.float64)
+    pose_c = command.pose(t0)
+    servo, hyd = params.servo, params.hydraulics
+    leak = 2.0 * (hyd.K_c + hyd.C_p)
+
+    if mode == "equilibrium":
+        l_c = actuator_lengths(params, pose_c)
+
+        def residual(pose, _):
+            l_p, p1 = static_pressures(params, command, pose, t0)
+            return servo.K_f * (l_c - l_p) - leak * p1 / servo.K_g
+
+        sol = optx.root_find(
+            residual, optx.Newton(rtol=1e-13, atol=1e-13), pose_c, max_steps=64, throw=True
+        )
+        pose = sol.value
+    elif mode == "command_pose":
+        pose = pose_c
+    else:
+        raise ValueError(f"mode must be 'equilibrium' or 'command_pose', got {mode!r}")
+
+    l_p, p1 = static_pressures(params, command, pose, t0)
+    Q0 = leak * p1
+    zero6 = jnp.zeros(6)
+    return State(
+        r_I=pose[:3],
+        euler=pose[3:],
+        v_T=jnp.zeros(3),
+        omega=jnp.zeros(3),
+        q_e=jnp.zeros((6, 2)),
+        qdot_e=jnp.zeros((6, 2)),
+        p1=p1,
+        p2=-p1,
+        x_s=l_p,
+        xdot_s=zero6,
+        a0=servo.K_pf * 2.0 * p1,
+        a1=zero6,
+        e=Q0 / servo.K_g,
+        Q0=Q0,
+        Qdot0=zero6,
+    )
+

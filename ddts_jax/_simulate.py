@@ -1,0 +1,258 @@
+"""`simulate`: integrate the model with diffrax and return a `Solution`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from ._commands import AbstractCommand
+from ._equilibrium import initial_state
+from ._errors import SimulationError
+from ._kinematics import actuator_frames, leg_commands, rotation_matrix
+from ._params import Params
+from ._state import State
+from ._vector_field import vector_field
+
+#: `Solution.status` codes.
+STATUS_OK, STATUS_SOLVER, STATUS_NONFINITE, STATUS_STROKE = 0, 1, 2, 3
+STATUS_TEXT = {
+    STATUS_OK: "ok",
+    STATUS_SOLVER: "solver failure",
+    STATUS_NONFINITE: "non-finite state",
+    STATUS_STROKE: "stroke limit exceeded",
+}
+
+DEFAULT_MAX_STEPS = 100_000
+
+
+class Solution(eqx.Module):
+    """Result of `simulate`, sampled at `t` (fields carry a leading time axis).
+
+    Channels: `pose` (x_I, y_I, z_I, theta, psi, phi), `cmd_pose` (the command),
+    `l_p` / `ldot_p` (actuator lengths and rates, eqs 111-114), `l_c` (commanded lengths,
+    eq 20), `p1`, `p2` and `dp = p1 - p2` (Pa), and the full `state`.  Samples after a
+    terminating failure are NaN.  `status` is 0 (ok), 1 (solver failure), 2 (non-finite
+    state) or 3 (a leg left its stroke [l_0, l_0 + l_pm]); `t_end` is the time reached
+    (the failure time when `status != 0`).  `result` is diffrax's RESULTS and `stats` its
+    statistics (`num_steps`, `num_accepted_steps`, `num_rejected_steps`).
+    """
+
+    t: Float[Array, " time"]
+    pose: Float[Array, "time 6"]
+    cmd_pose: Float[Array, "time 6"]
+    l_p: Float[Array, "time 6"]
+    ldot_p: Float[Array, "time 6"]
+    l_c: Float[Array, "time 6"]
+    p1: Float[Array, "time 6"]
+    p2: Float[Array, "time 6"]
+    dp: Float[Array, "time 6"]
+    state: State
+    valid: Bool[Array, " time"]
+    status: Int[Array, ""]
+    t_end: Float[Array, ""]
+    result: diffrax.RESULTS
+    stats: dict[str, Any]
+
+    @property
+    def ok(self) -> Bool[Array, ""]:
+        return self.status == STATUS_OK
+
+    def reason(self) -> str:
+        """Human-readable status of a single (unbatched) solution."""
+        code = int(self.status)
+        text = STATUS_TEXT[code]
+        if code == STATUS_SOLVER:
+            text += f" ({self.result.error_message() if hasattr(self.result, 'error_message') else self.result})"
+        return text
+
+
+def default_solver() -> diffrax.AbstractSolver:
+    """The default integrator: diffrax `Tsit5` with a PI step controller (see docs)."""
+    return diffrax.Tsit5()
+
+
+def sample_times(t0: float, t1: float, rate: float) -> np.ndarray:
+    """Output times t0, t0 + 1/rate, ... <= t1, plus t1 itself when it is not on the grid."""
+    n = int(np.floor((t1 - t0) * rate * (1 + 1e-12))) + 1
+    ts = t0 + np.arange(n) / rate
+    if t1 - ts[-1] > 1e-9 / rate:
+        ts = np.append(ts, t1)
+    return ts
+
+
+def _outputs(params: Params, command: AbstractCommand, t, y: State):
+    A = rotation_matrix(y.euler)
+    frames = actuator_frames(params, y.r_I, A)
+    ldot_p = frames.J @ jnp.concatenate([y.v_T, y.omega])
+    pose_c, rate_c, acc_c = command.trajectory(t)
+    l_c = leg_commands(params, pose_c, rate_c, acc_c)[0]
+    return frames.l_p, ldot_p, pose_c, l_c
+
+
+def _stroke_event(t, y: State, args, **kwargs):
+    params = args[0]
+    l_p = actuator_frames(params, y.r_I, rotation_matrix(y.euler)).l_p
+    act = params.actuator
+    return jnp.any((l_p < act.l_0) | (l_p > act.l_0 + act.l_pm))
+
+
+def _nonfinite_event(t, y: State, args, **kwargs):
+    return jnp.logical_not(jnp.all(jnp.isfinite(y.to_flat())))
+
+
+@eqx.filter_jit
+def _solve(
+    params: Params,
+    command: AbstractCommand,
+    y0: State,
+    ts: Array,
+    solver: diffrax.AbstractSolver,
+    rtol: float,
+    atol: float,
+    max_steps: int | None,
+    throw: bool,
+    adjoint: diffrax.AbstractAdjoint,
+    progress: bool,
+    dt0: float | None,
+) -> Solution:
+    scale = State.typical_scale()
+
+    def scaled_field(t, yh, args):
+        y = jax.tree.map(jnp.multiply, yh, scale)
+        return jax.tree.map(jnp.divide, vector_field(t, y, args), scale)
+
+    stepsize = diffrax.PIDController(rtol=rtol, atol=atol)
+    event = diffrax.Event((_scaled(_stroke_event, scale), _scaled(_nonfinite_event, scale)))
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(scaled_field),
+        solver,
+        ts[0],
+        ts[-1],
+        dt0,
+        jax.tree.map(jnp.divide, y0, scale),
+        args=(params, command),
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=stepsize,
+        adjoint=adjoint,
+        event=event,
+        max_steps=max_steps,
+        throw=throw,
+        progress_meter=diffrax.TqdmProgressMeter() if progress else diffrax.NoProgressMeter(),
+    )
+    ys = jax.tree.map(jnp.multiply, sol.ys, scale)
+    t_end = _last_time(sol)
+    valid = ts <= t_end
+    ys = jax.tree.map(lambda a: jnp.where(_bcast(valid, a), a, jnp.nan), ys)
+    l_p, ldot_p, cmd_pose, l_c = jax.vmap(lambda t, y: _outputs(params, command, t, y))(ts, ys)
+    stroke_hit, nonfinite_hit = sol.event_mask
+    status = jnp.where(
+        sol.result == diffrax.RESULTS.event_occurred,
+        jnp.where(nonfinite_hit, STATUS_NONFINITE, STATUS_STROKE),
+        jnp.where(sol.result == diffrax.RESULTS.successful, STATUS_OK, STATUS_SOLVER),
+    )
+    return Solution(
+        t=ts,
+        pose=ys.pose,
+        cmd_pose=cmd_pose,
+        l_p=l_p,
+        ldot_p=ldot_p,
+        l_c=l_c,
+        p1=ys.p1,
+        p2=ys.p2,
+        dp=ys.p1 - ys.p2,
+        state=ys,
+        valid=valid,
+        status=status.astype(jnp.int32),
+        t_end=t_end,
+        result=sol.result,
+        stats={k: sol.stats[k] for k in ("num_steps", "num_accepted_steps", "num_rejected_steps")},
+    )
+
+
+def _scaled(fn, scale):
+    def cond(t, yh, args, **kwargs):
+        return fn(t, jax.tree.map(jnp.multiply, yh, scale), args, **kwargs)
+
+    return cond
+
+
+def _bcast(mask, a):
+    return mask.reshape(mask.shape + (1,) * (a.ndim - 1))
+
+
+def _last_time(sol: diffrax.Solution) -> Array:
+    # diffrax's `sol.ts` holds +inf for samples after a terminating event; `sol.t1` is the
+    # time the solve actually reached (the event time when one terminated it).
+    return jnp.asarray(sol.t1)
+
+
+def simulate(
+    params: Params,
+    command: AbstractCommand,
+    t1: float,
+    *,
+    t0: float = 0.0,
+    rate: float = 1000.0,
+    y0: State | None = None,
+    rtol: float = 1e-6,
+    atol: float | None = None,
+    solver: diffrax.AbstractSolver | None = None,
+    max_steps: int | None = DEFAULT_MAX_STEPS,
+    throw: bool = True,
+    adjoint: diffrax.AbstractAdjoint | None = None,
+    progress: bool = False,
+    dt0: float | None = None,
+) -> Solution:
+    """Simulate the DDTS table from `t0` to `t1` under `command`.
+
+    **Arguments:**
+    - `params`, `command`: the facility (`load_params`) and the command (`load_command`).
+    - `t1`, `t0`: time span, s.  `rate`: output sample rate, Hz (outputs at t0 + k/rate).
+    - `y0`: initial `State`; default `initial_state(params, command, t0)` (closed-loop
+      equilibrium of the command frozen at t0).
+    - `rtol`, `atol`: step-size control.  Each state is measured relative to its typical
+      magnitude (`State.typical_scale()`: 1 m, 1 MPa, ...), so `atol` is relative to that
+      magnitude; default `atol = rtol`.
+    - `solver`: a diffrax solver; default `Tsit5` (chosen by measurement, docs/model.md).
+    - `max_steps`: step budget (a tight one bounds the cost of a failing batch member).
+    - `throw`: raise on failure.  Outside `jit`/`vmap` this raises `SimulationError` with the
+      reason and time; under transformations diffrax's own runtime error is raised for
+      solver failures.  Pass `throw=False` for batches and inspect `Solution.status`.
+    - `adjoint`: diffrax adjoint; default `RecursiveCheckpointAdjoint` (reverse mode, for
+      `jax.grad`); use `diffrax.ForwardMode()` for `jax.jacfwd`.
+    - `progress`: show a tqdm progress bar.
+
+    **Returns:** a `Solution`.  Works under `jax.vmap` over `params` and `command` and is
+    differentiable with respect to every numeric parameter.
+    """
+    if not t1 > t0:
+        raise ValueError(f"t1 must be greater than t0, got t0={t0}, t1={t1}")
+    if not rate > 0:
+        raise ValueError(f"rate must be positive, got {rate}")
+    ts = jnp.asarray(sample_times(float(t0), float(t1), float(rate)))
+    if y0 is None:
+        y0 = initial_state(params, command, t0)
+    sol = _solve(
+        params,
+        command,
+        y0,
+        ts,
+        default_solver() if solver is None else solver,
+        float(rtol),
+        float(rtol if atol is None else atol),
+        max_steps,
+        bool(throw),
+        diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        bool(progress),
+        dt0,
+    )
+    if throw and not isinstance(sol.status, jax.core.Tracer) and np.ndim(sol.status) == 0:
+        if int(sol.status) != STATUS_OK:
+            raise SimulationError(sol.reason(), float(sol.t_end))
+    return sol
