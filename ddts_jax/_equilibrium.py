@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Float
@@ -32,6 +33,7 @@ def static_pressures(
     return frames.l_p, F / (params.hydraulics.A_1 + params.hydraulics.A_2)
 
 
+@eqx.filter_jit
 def initial_state(
     params: Params,
     command: AbstractCommand,

@@ -16,7 +16,7 @@ Public API
 load_facility(path) -> dict
 load_command(path) -> dict
 typical_scale() -> (90,) ndarray
-rest_state(P, C) -> (90,) ndarray        (notes 4.8, mode "command_pose")
+rest_state(P, C, mode="command_pose"|"equilibrium") -> (90,) ndarray   (notes 4.8)
 vector_field(t, y, P, C) -> (90,) ndarray
 accelerations(t, y, P, C, method="schur"|"dense") -> (18,) ndarray  (udot)
 mass_matrix_and_forces(t, y, P, C) -> (M (18,18) or (6,6), Cvec)
@@ -380,11 +380,40 @@ def vector_field(t, y, P, C):
     return dy
 
 
-def rest_state(P, C):
-    """Notes 4.8, mode "command_pose": table on the commanded pose at t = 0, at rest."""
-    y = np.zeros(NS)
+def rest_state(P, C, mode="command_pose"):
+    """Notes 4.8 at-rest state.
+
+    mode "command_pose" (default here): table exactly on the commanded pose at t = 0.
+    mode "equilibrium": pose solved by Newton so that K_f (l_c(0) - l_p) = Q0/K_g for all legs
+    (exact static closed-loop equilibrium for the command frozen at t = 0 with zero rate)."""
     E, _, _ = command(0.0, C)
-    y[0:6] = E
+    if mode == "command_pose":
+        return _rest_at_pose(E, P, C)
+    if mode != "equilibrium":
+        raise ValueError(mode)
+    lc0 = leg_command(0.0, P, C)[0]
+
+    def resid(pose):
+        y = _rest_at_pose(pose, P, C)
+        return P["K_f"] * (lc0 - leg_lengths(y, P)) - y[S_Q0] / P["K_g"]
+
+    pose = E.copy()
+    for _ in range(20):
+        r = resid(pose)
+        if np.max(np.abs(r)) < 1e-13:
+            break
+        Jn = np.empty((6, 6))
+        for k in range(6):
+            dp = np.zeros(6)
+            dp[k] = 1e-7
+            Jn[:, k] = (resid(pose + dp) - resid(pose - dp)) / 2e-7
+        pose = pose - np.linalg.solve(Jn, r)
+    return _rest_at_pose(pose, P, C)
+
+
+def _rest_at_pose(pose, P, C):
+    y = np.zeros(NS)
+    y[0:6] = pose
     A, rs, lp, J, Gy, Gz = _legs(y, P)
     grav = np.zeros(6)
     grav[0:3] = A.T @ np.array([P["m_T"] * P["g"], 0.0, 0.0]) + C["F_ext"] * np.sin(0.0)
