@@ -10,8 +10,7 @@ import ddts_jax
 
 jax.config.update("jax_numpy_rank_promotion", "allow")
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED_PARAMS = REPO.parent / "shared" / "params"
+DATA = Path(__file__).resolve().parent / "data"  # copies of shared/params files
 
 
 @pytest.fixture(scope="session")
@@ -25,12 +24,9 @@ def command():
 
 
 @pytest.fixture(scope="session")
-def branches_off_path():
-    """The shared branches-off facility (skips when ../shared is not beside the repo)."""
-    path = SHARED_PARAMS / "ddts_branches_off.toml"
-    if not path.exists():
-        pytest.skip("../shared/params not available")
-    return path
+def branches_off():
+    """The reference facility with the three optional servo elements switched off."""
+    return ddts_jax.load_params(DATA / "ddts_branches_off.toml")
 
 
 @pytest.fixture(scope="session")
