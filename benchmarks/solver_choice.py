@@ -1,0 +1,56 @@
+"""Choose the default solver and tolerance of `simulate` by measurement.
+
+For 10 s of the default sine command on the reference facility: each candidate's worst leg
+length error against a tight reference (Dopri8, rtol 1e-12), its steps and its wall time
+after compilation (median of repeats).  Writes benchmarks/solver_choice.json.
+"""
+
+import json
+import statistics
+import time
+from pathlib import Path
+
+import diffrax
+import jax
+import numpy as np
+
+import ddts_jax as d
+
+T1 = 10.0
+REPEATS = 3
+
+
+def run(params, command, solver, rtol):
+    sol = d.simulate(params, command, T1, solver=solver, rtol=rtol, throw=False)
+    jax.block_until_ready(sol.l_p)
+    times = []
+    for _ in range(REPEATS):
+        t = time.perf_counter()
+        sol = d.simulate(params, command, T1, solver=solver, rtol=rtol, throw=False)
+        jax.block_until_ready(sol.l_p)
+        times.append(time.perf_counter() - t)
+    return sol, statistics.median(times)
+
+
+def main():
+    params, command = d.load_params(), d.load_command()
+    ref, _ = run(params, command, diffrax.Dopri8(), 1e-12)
+    ref_lp = np.asarray(ref.l_p)
+    rows = []
+    for name, solver in [("Tsit5", diffrax.Tsit5()), ("Dopri5", diffrax.Dopri5()),
+                         ("Dopri8", diffrax.Dopri8()), ("Bosh3", diffrax.Bosh3())]:
+        for rtol in (1e-5, 1e-6, 1e-7, 1e-8):
+            sol, wall = run(params, command, solver, rtol)
+            err = float(np.max(np.abs(np.asarray(sol.l_p) - ref_lp)))
+            row = dict(solver=name, rtol=rtol, max_leg_error_m=err,
+                       steps=int(sol.stats["num_steps"]),
+                       rejected=int(sol.stats["num_rejected_steps"]), wall_s=wall)
+            rows.append(row)
+            print(f"{name:7s} rtol={rtol:.0e}  leg err {err:.2e} m  steps {row['steps']:6d} "
+                  f"(rej {row['rejected']:4d})  wall {wall * 1e3:8.1f} ms", flush=True)
+    out = Path(__file__).with_name("solver_choice.json")
+    out.write_text(json.dumps({"t1": T1, "reference": "Dopri8 rtol 1e-12", "rows": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
