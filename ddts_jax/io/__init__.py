@@ -10,3 +10,12 @@ from ._toml import (
     save_command as save_command,
     save_params as save_params,
 )
+from ._results import (
+    RESULT_COLUMNS as RESULT_COLUMNS,
+    RESULT_FORMATS as RESULT_FORMATS,
+    read_results as read_results,
+    result_format as result_format,
+    results_table as results_table,
+    save_results as save_results,
+    write_table as write_table,
+)
