@@ -137,7 +137,7 @@ def _solve(
         dt0,
         jax.tree.map(jnp.divide, y0, scale),
         args=(params, command),
-        saveat=diffrax.SaveAt(ts=ts),
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
         stepsize_controller=stepsize,
         adjoint=adjoint,
         event=event,
@@ -145,8 +145,10 @@ def _solve(
         throw=throw,
         progress_meter=diffrax.TqdmProgressMeter() if progress else diffrax.NoProgressMeter(),
     )
-    ys = jax.tree.map(jnp.multiply, sol.ys, scale)
-    t_end = _last_time(sol)
+    # The second SubSaveAt holds the time the solve actually reached (the event time when
+    # one terminated it; diffrax's `sol.t1` is the requested end time).
+    t_end = sol.ts[1][-1]
+    ys = jax.tree.map(jnp.multiply, sol.ys[0], scale)
     valid = ts <= t_end
     ys = jax.tree.map(lambda a: jnp.where(_bcast(valid, a), a, jnp.nan), ys)
     l_p, ldot_p, cmd_pose, l_c = jax.vmap(lambda t, y: _outputs(params, command, t, y))(ts, ys)
@@ -184,12 +186,6 @@ def _scaled(fn, scale):
 
 def _bcast(mask, a):
     return mask.reshape(mask.shape + (1,) * (a.ndim - 1))
-
-
-def _last_time(sol: diffrax.Solution) -> Array:
-    # diffrax's `sol.ts` holds +inf for samples after a terminating event; `sol.t1` is the
-    # time the solve actually reached (the event time when one terminated it).
-    return jnp.asarray(sol.t1)
 
 
 def simulate(

@@ -171,7 +171,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
     """
     from . import load_command, load_params, simulate
     from .io import RESULT_FORMATS, results_table, write_table
-    from .io._results import atomic_write_file_bytes
+    from .io import atomic_write_bytes
 
     if args.out is not None:
         _check_output_path(args.out, "output file", tuple(RESULT_FORMATS))
@@ -206,7 +206,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
             _write(args.out, lambda: write_table(args.out, columns, data))
             written.append(args.out)
         if png is not None:
-            _write(args.plot, lambda: atomic_write_file_bytes(args.plot, png))
+            _write(args.plot, lambda: atomic_write_bytes(args.plot, png))
             written.append(args.plot)
     except _BadInput:
         for path in written:  # all or nothing: do not leave the first file behind

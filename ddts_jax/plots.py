@@ -14,7 +14,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .io._results import atomic_write_file_bytes
+from .io._results import atomic_write_bytes
 
 _POSE_LABELS = (
     ("x_I", "mm", 1e3),
@@ -96,4 +96,4 @@ def figure_png_bytes(fig: Figure, *, dpi: float = 100.0) -> bytes:
 
 def save_figure(fig: Figure, path: str | os.PathLike, *, dpi: float = 100.0) -> None:
     """Save a figure as PNG, atomically (temporary file in the same folder, then rename)."""
-    atomic_write_file_bytes(path, figure_png_bytes(fig, dpi=dpi))
+    atomic_write_bytes(path, figure_png_bytes(fig, dpi=dpi))

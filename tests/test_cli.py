@@ -141,11 +141,6 @@ def test_failing_simulation_exits_1_and_writes_nothing(tmp_path, capsys, failing
     assert sorted(os.listdir(tmp_path)) == [failing_command.name]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Solution.t_end is diffrax's requested t1, not the event time "
-    "(ddts_jax/_simulate.py _last_time returns sol.t1); reported, not ours to fix",
-)
 def test_failure_time_is_the_event_time(tmp_path, capsys, failing_command):
     assert main(["simulate", "--command", str(failing_command), "--t1", T1]) == 1
     line = _stderr_line(capsys)
@@ -244,12 +239,12 @@ def test_malformed_command_file_exit_2(tmp_path, capsys):
 
 def test_failed_second_write_removes_the_first(tmp_path, capsys, monkeypatch):
     # The result file is written, then the plot write fails: neither may remain.
-    import ddts_jax.io._results as results
+    import ddts_jax.io
 
     def refuse(path, data):
         raise PermissionError(13, "Permission denied", str(path))
 
-    monkeypatch.setattr(results, "atomic_write_file_bytes", refuse)
+    monkeypatch.setattr(ddts_jax.io, "atomic_write_bytes", refuse)
     out, plot = tmp_path / "r.h5", tmp_path / "r.png"
     assert main(["simulate", "--t1", T1, "--out", str(out), "--plot", str(plot)]) == 2
     line = _stderr_line(capsys)

@@ -1,7 +1,7 @@
 """Files in and out (host side, no jit): TOML parameters and commands, result tables."""
 
+from ._atomic import atomic_write as atomic_write, atomic_write_bytes as atomic_write_bytes
 from ._toml import (
-    atomic_write_bytes as atomic_write_bytes,
     command_from_dict as command_from_dict,
     command_to_dict as command_to_dict,
     load_command as load_command,

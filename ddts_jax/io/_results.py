@@ -31,13 +31,13 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from .._commands import POSE_NAMES
+from ._atomic import atomic_write, atomic_write_bytes
 from .._errors import InputError
 
 #: column names of a result table, in order.
@@ -112,11 +112,11 @@ def write_table(path: str | os.PathLike, columns: Sequence[str], data: np.ndarra
     if len(set(columns)) != len(columns):
         raise ValueError("column names must be unique")
     if fmt == "csv":
-        atomic_write_file_bytes(path, _csv_bytes(columns, data))
+        atomic_write_bytes(path, _csv_bytes(columns, data))
     elif fmt == "parquet":
-        _atomic_write_with(path, lambda tmp: _write_parquet(tmp, columns, data))
+        atomic_write(path, lambda tmp: _write_parquet(tmp, columns, data))
     else:
-        _atomic_write_with(path, lambda tmp: _write_hdf5(tmp, columns, data))
+        atomic_write(path, lambda tmp: _write_hdf5(tmp, columns, data))
 
 
 def read_results(path: str | os.PathLike) -> tuple[tuple[str, ...], np.ndarray]:
@@ -146,35 +146,6 @@ def read_results(path: str | os.PathLike) -> tuple[tuple[str, ...], np.ndarray]:
 
 
 # --- writers -----------------------------------------------------------------------------
-
-
-def _atomic_write_with(path: str | os.PathLike, write: Callable[[str], None]) -> None:
-    """Call `write(tmp)` on a temporary path in the destination folder, then rename it.
-
-    The file gets the permissions a plain `open(path, "w")` would give it (`0o666` less the
-    umask), not the owner-only mode of the temporary file.
-    """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_file_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write `data` to `path` atomically, with the usual (umask) permissions."""
-    _atomic_write_with(path, lambda tmp: Path(tmp).write_bytes(data))
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
 
 
 def _csv_bytes(columns: tuple[str, ...], data: np.ndarray) -> bytes:

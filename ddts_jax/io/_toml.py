@@ -8,7 +8,6 @@ Writes are atomic (temporary file, then rename).
 from __future__ import annotations
 
 import os
-import tempfile
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -18,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import tomli_w
 
+from ._atomic import atomic_write_bytes
 from .._commands import (
     COMMAND_TYPES,
     POSE_NAMES,
@@ -69,19 +69,6 @@ def read_toml(path: str | os.PathLike) -> dict[str, Any]:
         raise ParameterError(str(path), None, None, f"malformed TOML: {err}") from None
     except UnicodeDecodeError:
         raise ParameterError(str(path), None, None, "not a text (UTF-8) file") from None
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write `data` to `path` through a temporary file in the same folder, then rename."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def load_params(path: str | os.PathLike | None = None) -> Params:
