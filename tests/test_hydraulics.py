@@ -124,7 +124,7 @@ def test_mass_on_oil_columns_frequency(params, mass_on_oil, l_eq, m):
     assert len(tc) >= 2 * periods - 1
     f_meas = (len(tc) - 1) / (2 * (tc[-1] - tc[0]))
     assert f_meas == pytest.approx(f_ref, rel=5e-3)  # the brief's 0.5 %
-    assert f_meas == pytest.approx(f_ref, rel=1e-4)  # small amplitude: much better in fact
+    assert f_meas == pytest.approx(f_ref, rel=1e-6)  # small amplitude: measured 2e-9
     # no damping anywhere: the amplitude of l stays constant
     assert np.max(np.abs(sol.y[1])) == pytest.approx(1e-4, rel=1e-6)
 
