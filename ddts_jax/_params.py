@@ -260,8 +260,13 @@ def _numeric(source: str, key: str, raw: Any, shape: tuple[int, ...]) -> np.ndar
             arr = np.asarray(raw, dtype=object)
         except Exception:  # ragged nesting
             return _raise(bad(f"expected an array of shape {shape}"))
-        if arr.shape != shape or not all(is_number(x) for x in arr.ravel()):
-            return _raise(bad(f"expected an array of numbers of shape {shape}"))
+        if arr.shape != shape:
+            got = "ragged" if arr.dtype == object and arr.ndim < len(shape) else arr.shape
+            return _raise(bad(f"expected an array of shape {shape}, got shape {got}"))
+        for index in np.ndindex(arr.shape):
+            if not is_number(arr[index]):
+                where = f"{key}[{']['.join(str(i) for i in index)}]"
+                raise ParameterError(source, where, arr[index], "expected a number")
         arr = arr.astype(np.float64)
     if not np.all(np.isfinite(arr)):
         return _raise(bad("must be finite"))
@@ -330,9 +335,13 @@ def validate_params(params: Params, source: str = "<params>") -> None:
     ]  # fmt: skip
     for key in non_negative:
         need(v[key] >= 0, key, "must not be negative")
-    I_T = np.asarray(params.table.I_T)
-    need(bool(np.all(np.linalg.eigvalsh(I_T) > 0)), "table.I_xx",
-         "the inertia tensor built from I_xx ... I_yz is not positive definite")  # fmt: skip
+    eig = np.linalg.eigvalsh(np.asarray(params.table.I_T))
+    if not np.all(eig > 0):
+        names = ("I_xx", "I_yy", "I_zz", "I_xy", "I_xz", "I_yz")
+        values = {n: float(v[f"table.{n}"]) for n in names}
+        raise ParameterError(source, "table.I_xx ... I_yz", values,
+                             f"inertia tensor not positive definite (smallest eigenvalue "
+                             f"{eig.min():.6g} kg m^2)")  # fmt: skip
     need(v["hydraulics.A_2"] < v["hydraulics.A_1"], "hydraulics.A_2",
          f"must be smaller than hydraulics.A_1 = {float(v['hydraulics.A_1'])}")  # fmt: skip
     l_0, l_pm, l_c, l_r = (v[f"actuator.{k}"] for k in ("l_0", "l_pm", "l_c", "l_r"))

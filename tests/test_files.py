@@ -148,7 +148,7 @@ BAD_PARAMS = {
     "string_for_number": ("m_T  = 9000.0", 'm_T  = "9000"', "table.m_T", "'9000'"),
     "bool_for_number": ("m_T  = 9000.0", "m_T  = true", "table.m_T", "True"),
     "array_for_number": ("beta_e = 7.0e8", "beta_e = [7.0e8]", "hydraulics.beta_e", "700000000.0"),
-    "r_a_five_rows": ("       [0.25,  0.3623, -1.3523]]", "]", "geometry.r_a", "0.9899"),
+    "r_a_five_rows": ("       [0.25,  0.3623, -1.3523]]", "]", "geometry.r_a", "got shape (5, 3)"),
     "r_a_ragged": ("[0.25,  0.9899, -0.9899],", "[0.25,  0.9899],", "geometry.r_a", "0.9899"),
     "r_a_scalar": (R_A_BLOCK, "r_a = 1.0", "geometry.r_a", "1.0"),
     "r_a_transposed": (
@@ -158,11 +158,10 @@ BAD_PARAMS = {
         "geometry.r_a",
         "0.25",
     ),  # fmt: skip
-    # (the value is shown truncated to 80 characters: put the bad entry in the first row)
     "r_a_string_entry": (
-        "[[0.25,  0.9899, -0.9899]",
-        '[[0.25,  "x", -0.9899]',
-        "geometry.r_a",
+        "[0.25, -1.3523, -0.3623]",
+        '[0.25, "x", -0.3623]',
+        "geometry.r_a[4][1]",
         "'x'",
     ),
     "r_a_bool_entry": (
@@ -180,7 +179,7 @@ BAD_PARAMS = {
     "negative_rod_mass": ("m_p   = 115.0", "m_p   = -115.0", "actuator.m_p", "-115.0"),
     "zero_bulk_modulus": ("beta_e = 7.0e8", "beta_e = 0.0", "hydraulics.beta_e", "0.0"),
     "negative_K_c": ("K_c   = 2.0e-10", "K_c   = -2.0e-10", "hydraulics.K_c", "-2e-10"),
-    "inertia_not_pd": ("I_xy = 40.0", "I_xy = 9000.0", "table.I_", None),
+    "inertia_not_pd": ("I_xy = 40.0", "I_xy = 9000.0", "table.I_xx ... I_yz", "9000.0"),
     "inertia_negative": ("I_zz = 7000.0", "I_zz = -7000.0", "table.I_", None),
     "A2_above_A1": ("A_2   = 0.01414", "A_2   = 0.03", "hydraulics.A_2", "0.03"),
     "A2_equal_A1": ("A_2   = 0.01414", "A_2   = 0.02545", "hydraulics.A_2", "0.02545"),
@@ -357,7 +356,6 @@ def test_integer_values_accepted(tmp_path):
 
 def test_empty_table_csv(tmp_path):
     csv = _write_table(tmp_path, [])
-    with pytest.warns(UserWarning):  # numpy: "input contained no data"
-        with pytest.raises(ParameterError) as info:
-            ddts_jax.load_command(tmp_path / "tab.toml")
+    with pytest.raises(ParameterError, match="no data rows") as info:
+        ddts_jax.load_command(tmp_path / "tab.toml")
     assert str(csv) in str(info.value)

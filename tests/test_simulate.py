@@ -221,7 +221,7 @@ def test_no_retrace_when_only_values_change(params, command):
     cmd2 = eqx.tree_at(
         lambda c: (c.delta, c.omega_c),
         command,
-        (jnp.asarray([0.02, -0.01, 0.015, 0.01, 0.005, -0.02]), jnp.asarray(5.0)),
+        (jnp.asarray([0.02, -0.01, 0.015, 0.01, 0.005, -0.02]), jnp.asarray(5.0, dtype=jnp.float64)),
     )
     l1 = run(params, command)
     with count_compiles() as n:
@@ -241,7 +241,7 @@ def test_plain_simulate_does_not_recompile_for_new_values(params, command, short
     """`simulate` itself (no user jit): new parameter and command values reuse the compiled
     solve (`short_run` compiled it) -- no XLA compilation at all."""
     p2 = ddts_jax.set_value(params, "friction.B_p", 3000.0)
-    cmd2 = eqx.tree_at(lambda c: c.omega_c, command, jnp.asarray(4.0))
+    cmd2 = eqx.tree_at(lambda c: c.omega_c, command, jnp.asarray(4.0, dtype=jnp.float64))
     with count_compiles() as n:
         sol = ddts_jax.simulate(p2, cmd2, T_SHORT, throw=False)
         sol.l_p.block_until_ready()
@@ -297,7 +297,9 @@ def test_solution_channels(params, command, short_run):
     t = np.asarray(sol.t)
     np.testing.assert_allclose(t, np.arange(t.size) / 1000.0, rtol=0, atol=1e-12)
     assert t.size == 301 and np.all(np.asarray(sol.valid))
-    np.testing.assert_array_equal(np.asarray(sol.dp), np.asarray(sol.p1 - sol.p2))
+    # dp = p1 - p2 to round-off (computed inside the compiled solve, fused with the unscaling)
+    np.testing.assert_allclose(np.asarray(sol.dp), np.asarray(sol.p1 - sol.p2), rtol=0,
+                               atol=1e-15 * float(np.abs(np.asarray(sol.p1)).max()) * 4)
     np.testing.assert_array_equal(np.asarray(sol.p1), np.asarray(sol.state.p1))
     np.testing.assert_array_equal(np.asarray(sol.pose), np.asarray(sol.state.pose))
     cmd_pose = np.asarray(jax.vmap(command.pose)(sol.t))

@@ -7,6 +7,7 @@ Writes are atomic (temporary file, then rename).
 
 from __future__ import annotations
 
+import io
 import os
 import tomllib
 from importlib import resources
@@ -167,7 +168,10 @@ def read_pose_table(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     try:
         with open(path, encoding="utf-8") as fh:
             header = [h.strip() for h in fh.readline().strip().split(",")]
-            rows = np.loadtxt(fh, delimiter=",", ndmin=2, dtype=np.float64)
+            body = fh.read()
+        if not body.strip():
+            raise ParameterError(source, None, None, "the table has no data rows (needs at least 4)")
+        rows = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2, dtype=np.float64)
     except FileNotFoundError:
         raise ParameterError(source, None, None, "file not found") from None
     except (ValueError, UnicodeDecodeError) as err:
