@@ -21,14 +21,10 @@ from jaxtyping import Array, Float
 
 from ._actuator import actuator_inertia, lateral_stiffness
 from ._kinematics import ActuatorFrames, cross
+from ._linalg import cho_solve_spd, gram, matvec, vecmat
 from ._params import Params
 
 A6 = Float[Array, "6"]
-
-
-def _outer_sum(w: A6, G: Float[Array, "6 6"]) -> Float[Array, "6 6"]:
-    """sum_i w_i G_i^T G_i for rows G_i."""
-    return (G * w[:, None]).T @ G
 
 
 def table_block(params: Params, frames: ActuatorFrames) -> Float[Array, "6 6"]:
@@ -38,7 +34,7 @@ def table_block(params: Params, frames: ActuatorFrames) -> Float[Array, "6 6"]:
     m_L = I_A / frames.l_p**2  # eq 32
     rigid = jnp.zeros((6, 6)).at[:3, :3].set(tab.m_T * jnp.eye(3)).at[3:, 3:].set(tab.I_T)
     m_p = jnp.full((6,), act.m_p)
-    return rigid + _outer_sum(m_p, frames.J) + _outer_sum(m_L, frames.Gy) + _outer_sum(m_L, frames.Gz)
+    return rigid + gram(m_p, frames.J) + gram(m_L, frames.Gy) + gram(m_L, frames.Gz)
 
 
 def mass_matrix(params: Params, frames: ActuatorFrames) -> Float[Array, "n n"]:
@@ -69,8 +65,9 @@ def table_forces(
     the kept velocity terms m_T w x v and w x (I_T w) (eqs 80-81)."""
     tab = params.table
     gravity = tab.m_T * tab.g * A[0]  # A^T (m_T g, 0, 0): first row of A
-    force = F_p @ frames.J[:, :3] + gravity + F_ext - tab.m_T * cross(omega, v_T)
-    moment = F_p @ frames.J[:, 3:] + M_ext - cross(omega, tab.I_T @ omega)
+    F_J = vecmat(F_p, frames.J)  # sum_i F_p_i J_i
+    force = F_J[:3] + gravity + F_ext - tab.m_T * cross(omega, v_T)
+    moment = F_J[3:] + M_ext - cross(omega, matvec(tab.I_T, omega))
     return jnp.concatenate([force, moment])
 
 
@@ -98,7 +95,7 @@ def accelerations(
     positive definite when I_A > m_q l_c^2 (checked when parameters are loaded).
     """
     if not params.model.bending:
-        udot6 = jnp.linalg.solve(table_block(params, frames), C6)
+        udot6 = cho_solve_spd(table_block(params, frames), C6)
         return udot6, jnp.zeros((6, 2))
     act = params.actuator
     l_p = frames.l_p
@@ -107,9 +104,10 @@ def accelerations(
     m_S = (I_A - m_q * act.l_c**2) / l_p**2
     tab = params.table
     rigid = jnp.zeros((6, 6)).at[:3, :3].set(tab.m_T * jnp.eye(3)).at[3:, 3:].set(tab.I_T)
-    S = rigid + _outer_sum(jnp.full((6,), act.m_p), frames.J)
-    S = S + _outer_sum(m_S, frames.Gy) + _outer_sum(m_S, frames.Gz)
-    rhs = C6 - (b * C_e[:, 0]) @ frames.Gy - (b * C_e[:, 1]) @ frames.Gz
-    udot6 = jnp.linalg.solve(S, rhs)
-    qddot_e = C_e / m_q - b[:, None] * jnp.stack([frames.Gy @ udot6, frames.Gz @ udot6], axis=-1)
+    S = rigid + gram(jnp.full((6,), act.m_p), frames.J)
+    S = S + gram(m_S, frames.Gy) + gram(m_S, frames.Gz)
+    rhs = C6 - vecmat(b * C_e[:, 0], frames.Gy) - vecmat(b * C_e[:, 1], frames.Gz)
+    udot6 = cho_solve_spd(S, rhs)
+    G_u = jnp.stack([matvec(frames.Gy, udot6), matvec(frames.Gz, udot6)], axis=-1)
+    qddot_e = C_e / m_q - b[:, None] * G_u
     return udot6, qddot_e

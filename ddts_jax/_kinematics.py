@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ._linalg import matmul, matvec
 from ._params import Geometry, Params
 
 V3 = Float[Array, "3"]
@@ -73,7 +74,7 @@ def cross(a: Array, b: Array) -> Array:
 
 def leg_vectors(geometry: Geometry, r_I: V3, A: Float[Array, "3 3"]) -> Float[Array, "6 3"]:
     """Floor joint -> table joint vectors r_s in inertial axes (eqs 19, 113)."""
-    return r_I + geometry.r_a @ A.T - geometry.floor_joints
+    return r_I + matvec(A, geometry.r_a) - geometry.floor_joints
 
 
 class ActuatorFrames(NamedTuple):
@@ -104,7 +105,7 @@ def actuator_frames(params: Params, r_I: V3, A: Float[Array, "3 3"]) -> Actuator
     y_s = jnp.stack([zero, rz / rho, -ry / rho], axis=-1)
     z_s = jnp.stack([-rho / l_p, rx * ry / (l_p * rho), rx * rz / (l_p * rho)], axis=-1)
     TI_T = jnp.stack([x_s, y_s, z_s], axis=1)  # (6, 3 axes, 3 inertial comps) = TI^T
-    T = TI_T @ A  # (6, 3, 3): T_i = TI_i^T A
+    T = matmul(TI_T, A)  # (6, 3, 3): T_i = TI_i^T A
     T1, T2, T3 = T[:, 0], T[:, 1], T[:, 2]
     J = jnp.concatenate([T1, cross(r_a, T1)], axis=-1)
     Gy = jnp.concatenate([T2, cross(r_a, T2)], axis=-1)
@@ -145,8 +146,8 @@ def leg_commands(
     wd = body_accelerations(E, Ed, Edd)
     r_s = leg_vectors(params.geometry, pose[:3], A_c)
     w_x_r = cross(w, r_a)
-    rdot_s = rate[:3] + w_x_r @ A_c.T
-    rddot_s = acc[:3] + (cross(wd, r_a) + cross(w, w_x_r)) @ A_c.T
+    rdot_s = rate[:3] + matvec(A_c, w_x_r)
+    rddot_s = acc[:3] + matvec(A_c, cross(wd, r_a) + cross(w, w_x_r))
     l_c = jnp.sqrt(jnp.sum(r_s**2, axis=-1))
     ldot_c = jnp.sum(r_s * rdot_s, axis=-1) / l_c
     lddot_c = (jnp.sum(rdot_s**2, axis=-1) + jnp.sum(r_s * rddot_s, axis=-1) - ldot_c**2) / l_c

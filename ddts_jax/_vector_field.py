@@ -15,6 +15,7 @@ from jaxtyping import Array, Float
 from ._actuator import piston_force, pressure_rates
 from ._commands import AbstractCommand
 from ._dynamics import accelerations, bending_forces, table_forces
+from ._linalg import matvec, vecmat
 from ._kinematics import (
     ActuatorFrames,
     actuator_frames,
@@ -48,7 +49,7 @@ def leg_accelerations(
     w_x_r = cross(omega, r_a)
     rdot_a = v_T + w_x_r
     a_a = vdot + cross(omega, v_T) + cross(wdot, r_a) + cross(omega, w_x_r)
-    r_s_T = frames.r_s @ A  # leg vectors in table axes
+    r_s_T = vecmat(frames.r_s, A)  # leg vectors in table axes (A^T r_s)
     num = jnp.sum(rdot_a**2, axis=-1) + jnp.sum(r_s_T * a_a, axis=-1) - ldot_p**2
     return num / frames.l_p
 
@@ -73,7 +74,7 @@ def evaluate(t, y: State, params: Params, command: AbstractCommand) -> tuple[Sta
     A = rotation_matrix(y.euler)
     frames = actuator_frames(params, y.r_I, A)
     u6 = jnp.concatenate([y.v_T, y.omega])
-    ldot_p = frames.J @ u6  # eqs 111-112
+    ldot_p = matvec(frames.J, u6)  # eqs 111-112
 
     pose_c, rate_c, acc_c = command.trajectory(t)
     l_c, ldot_c, lddot_c = leg_commands(params, pose_c, rate_c, acc_c)
@@ -99,7 +100,7 @@ def evaluate(t, y: State, params: Params, command: AbstractCommand) -> tuple[Sta
     )
 
     dy = State(
-        r_I=A @ y.v_T,  # eq 1
+        r_I=matvec(A, y.v_T),  # eq 1
         euler=euler_rates(y.euler, y.omega),  # eq 3
         v_T=udot6[:3],
         omega=udot6[3:],

@@ -141,8 +141,11 @@ def _check_leg_commands(params, command, times, h=1e-3, tol=1e-6):
         fd2 = (-l2m + 16 * l1m - 30 * l0 + 16 * l1p - l2p) / (12 * h**2)
         scale1 = max(np.max(np.abs(fd1)), 1e-3)
         scale2 = max(np.max(np.abs(fd2)), 1e-3)
-        np.testing.assert_allclose(ldot, fd1, rtol=0, atol=tol * scale1)
-        np.testing.assert_allclose(lddot, fd2, rtol=0, atol=tol * scale2)
+        # round-off of the stencils: sum|coefficients| * eps * l / (12 h^k)
+        eps_l = np.finfo(float).eps * np.max(np.abs(l0))
+        noise1, noise2 = 18 * eps_l / (12 * h), 64 * eps_l / (12 * h**2)
+        np.testing.assert_allclose(ldot, fd1, rtol=0, atol=tol * scale1 + noise1)
+        np.testing.assert_allclose(lddot, fd2, rtol=0, atol=tol * scale2 + noise2)
 
 
 def test_leg_commands_sine(params, command):

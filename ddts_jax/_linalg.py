@@ -1,0 +1,66 @@
+"""Small dense linear algebra written as elementwise arithmetic.
+
+XLA compiles a 3x3 or 6x6 `dot` or a LAPACK `solve` into a kernel of its own, and under
+`vmap` into a batched call with per-member overhead; written as broadcasts, products and
+sums, the same arithmetic fuses with its neighbours and vectorises across the batch
+(benchmarks/vf_cost.py measures the difference).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+
+def matvec(M: Float[Array, "... m n"], v: Float[Array, "... n"]) -> Float[Array, "... m"]:
+    """M @ v over the last two axes."""
+    return jnp.sum(M * v[..., None, :], axis=-1)
+
+
+def vecmat(v: Float[Array, "... m"], M: Float[Array, "... m n"]) -> Float[Array, "... n"]:
+    """v @ M (= M^T v)."""
+    return jnp.sum(v[..., :, None] * M, axis=-2)
+
+
+def matmul(A: Float[Array, "... m k"], B: Float[Array, "... k n"]) -> Float[Array, "... m n"]:
+    """A @ B."""
+    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
+
+
+def gram(w: Float[Array, " i"], G: Float[Array, "i n"]) -> Float[Array, "n n"]:
+    """sum_i w_i G_i^T G_i for the rows G_i of G."""
+    return jnp.sum(w[:, None, None] * G[:, :, None] * G[:, None, :], axis=0)
+
+
+def cho_solve_spd(S: Float[Array, "n n"], b: Float[Array, " n"]) -> Float[Array, " n"]:
+    """Solve S x = b for a small symmetric positive-definite S (unrolled Cholesky).
+
+    Only the lower triangle of S is read.  The loops run at trace time over the (static)
+    size, so the result is straight-line elementwise code.
+    """
+    n = S.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        acc = S[j, j]
+        for k in range(j):
+            acc = acc - L[j][k] * L[j][k]
+        L[j][j] = jnp.sqrt(acc)
+        inv = 1.0 / L[j][j]
+        for i in range(j + 1, n):
+            acc = S[i, j]
+            for k in range(j):
+                acc = acc - L[i][k] * L[j][k]
+            L[i][j] = acc * inv
+    z = [None] * n
+    for i in range(n):
+        acc = b[i]
+        for k in range(i):
+            acc = acc - L[i][k] * z[k]
+        z[i] = acc / L[i][i]
+    x = [None] * n
+    for i in reversed(range(n)):
+        acc = z[i]
+        for k in range(i + 1, n):
+            acc = acc - L[k][i] * x[k]
+        x[i] = acc / L[i][i]
+    return jnp.stack(x)
