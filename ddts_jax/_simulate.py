@@ -14,7 +14,8 @@ from jaxtyping import Array, Bool, Float, Int
 from ._commands import AbstractCommand
 from ._equilibrium import initial_state
 from ._errors import SimulationError
-from ._kinematics import actuator_frames, leg_commands, rotation_matrix
+from ._kinematics import actuator_frames, leg_commands, leg_vectors, rotation_matrix
+from ._linalg import matvec
 from ._params import Params
 from ._state import State
 from ._vector_field import vector_field
@@ -89,7 +90,7 @@ def sample_times(t0: float, t1: float, rate: float) -> np.ndarray:
 def _outputs(params: Params, command: AbstractCommand, t, y: State):
     A = rotation_matrix(y.euler)
     frames = actuator_frames(params, y.r_I, A)
-    ldot_p = frames.J @ jnp.concatenate([y.v_T, y.omega])
+    ldot_p = matvec(frames.J, jnp.concatenate([y.v_T, y.omega]))
     pose_c, rate_c, acc_c = command.trajectory(t)
     l_c = leg_commands(params, pose_c, rate_c, acc_c)[0]
     return frames.l_p, ldot_p, pose_c, l_c
@@ -97,13 +98,10 @@ def _outputs(params: Params, command: AbstractCommand, t, y: State):
 
 def _stroke_event(t, y: State, args, **kwargs):
     params = args[0]
-    l_p = actuator_frames(params, y.r_I, rotation_matrix(y.euler)).l_p
+    r_s = leg_vectors(params.geometry, y.r_I, rotation_matrix(y.euler))
+    l_p = jnp.sqrt(jnp.sum(r_s**2, axis=-1))
     act = params.actuator
     return jnp.any((l_p < act.l_0) | (l_p > act.l_0 + act.l_pm))
-
-
-def _nonfinite_event(t, y: State, args, **kwargs):
-    return jnp.logical_not(jnp.all(jnp.isfinite(y.to_flat())))
 
 
 @eqx.filter_jit
@@ -121,26 +119,35 @@ def _solve(
     progress: bool,
     dt0: float | None,
 ) -> Solution:
-    scale = State.typical_scale()
+    # The solver integrates the flat 90-vector divided by each state's typical magnitude:
+    # one array instead of 15 pytree leaves (every Runge-Kutta stage combination is then
+    # one kernel, not fifteen) and per-state absolute tolerances atol * magnitude.
+    scale = State.typical_scale().to_flat()
+
+    def unscale(yh):
+        return State.from_flat(yh * scale)
 
     def scaled_field(t, yh, args):
-        y = jax.tree.map(jnp.multiply, yh, scale)
-        return jax.tree.map(jnp.divide, vector_field(t, y, args), scale)
+        return vector_field(t, unscale(yh), args).to_flat() / scale
 
-    stepsize = diffrax.PIDController(rtol=rtol, atol=atol)
-    event = diffrax.Event((_scaled(_stroke_event, scale), _scaled(_nonfinite_event, scale)))
+    def stroke(t, yh, args, **kwargs):
+        return _stroke_event(t, unscale(yh), args)
+
+    def nonfinite(t, yh, args, **kwargs):
+        return jnp.logical_not(jnp.all(jnp.isfinite(yh)))
+
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(scaled_field),
         solver,
         ts[0],
         ts[-1],
         dt0,
-        jax.tree.map(jnp.divide, y0, scale),
+        y0.to_flat() / scale,
         args=(params, command),
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
-        stepsize_controller=stepsize,
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
         adjoint=adjoint,
-        event=event,
+        event=diffrax.Event((stroke, nonfinite)),
         max_steps=max_steps,
         throw=throw,
         progress_meter=diffrax.TqdmProgressMeter() if progress else diffrax.NoProgressMeter(),
@@ -148,9 +155,8 @@ def _solve(
     # The second SubSaveAt holds the time the solve actually reached (the event time when
     # one terminated it; diffrax's `sol.t1` is the requested end time).
     t_end = sol.ts[1][-1]
-    ys = jax.tree.map(jnp.multiply, sol.ys[0], scale)
     valid = ts <= t_end
-    ys = jax.tree.map(lambda a: jnp.where(_bcast(valid, a), a, jnp.nan), ys)
+    ys = unscale(jnp.where(valid[:, None], sol.ys[0], jnp.nan))
     l_p, ldot_p, cmd_pose, l_c = jax.vmap(lambda t, y: _outputs(params, command, t, y))(ts, ys)
     stroke_hit, nonfinite_hit = sol.event_mask
     status = jnp.where(
@@ -175,17 +181,6 @@ def _solve(
         result=sol.result,
         stats={k: sol.stats[k] for k in ("num_steps", "num_accepted_steps", "num_rejected_steps")},
     )
-
-
-def _scaled(fn, scale):
-    def cond(t, yh, args, **kwargs):
-        return fn(t, jax.tree.map(jnp.multiply, yh, scale), args, **kwargs)
-
-    return cond
-
-
-def _bcast(mask, a):
-    return mask.reshape(mask.shape + (1,) * (a.ndim - 1))
 
 
 def simulate(
