@@ -128,15 +128,33 @@ def vmapped_simulate(command):
 
 
 def _check_batch(members, batched_sol, command):
+    """Each batch member against its own unbatched run.
+
+    Batched and unbatched arithmetic differ in the last bit (the vector field by ~5e-15
+    relative, e.g. in the bending accelerations), and the closed loop amplifies that: a 1e-14
+    relative change of y0.p1 alone changes p1 by 1e-12 relative within 0.3 s.  Measured
+    vmap-vs-loop differences: l_p and pose <= 5e-13 relative; p1, p2, ldot_p <= 6e-10
+    relative; whole state <= 4e-8 of its typical scale.  The bounds below keep a >= 20x
+    margin and are far below the solver tolerance (1e-6), so a member computed with another
+    member's parameters or branch switches would fail by orders of magnitude.
+    """
+    scale = np.asarray(State.typical_scale().to_flat())
+    worst = {}
     for i, p in enumerate(members):
         one = ddts_jax.simulate(p, command, T_SHORT, throw=False)
         assert int(one.status) == STATUS_OK
         assert int(batched_sol.status[i]) == STATUS_OK
+        assert int(batched_sol.stats["num_steps"][i]) == int(one.stats["num_steps"])
         for name in ("l_p", "pose", "p1", "p2", "ldot_p"):
             err = _rel_err(getattr(batched_sol, name)[i], getattr(one, name))
-            assert err < 1e-12, (i, name, err)
-        err = _rel_err(batched_sol.state.to_flat()[i] , one.state.to_flat())
-        assert err < 1e-12, (i, "state", err)
+            worst[name] = max(worst.get(name, 0.0), err)
+        diff = np.asarray(batched_sol.state.to_flat()[i]) - np.asarray(one.state.to_flat())
+        worst["state/scale"] = max(worst.get("state/scale", 0.0), np.abs(diff / scale).max())
+    print("vmap vs loop, worst member:", {k: f"{v:.1e}" for k, v in worst.items()})
+    assert worst["l_p"] < 1e-11 and worst["pose"] < 1e-11, worst
+    for name in ("p1", "p2", "ldot_p"):
+        assert worst[name] < 1e-8, worst
+    assert worst["state/scale"] < 1e-6, worst
 
 
 def test_vmap_over_parameter_sets_equals_loop(params, command, vmapped_simulate):
@@ -178,8 +196,14 @@ GRAD_KEYS = (
 @pytest.mark.slow
 def test_grad_matches_central_differences(params, command):
     """d(mean squared leg tracking error over 0.3 s)/d(parameter) for six parameters by
-    reverse mode through the solver and the initial equilibrium, against central
-    differences (relative step 1e-4; both at rtol 1e-10)."""
+    reverse mode through the solver and the initial equilibrium (one jax.grad for the whole
+    Params pytree), against central differences, both at rtol 1e-10.
+
+    At rtol 1e-10 the loss carries solver noise ~1e-10 relative, which a relative step of
+    1e-4 turns into up to ~5e-4 error for the weakly-acting parameters (B_p, F_f have
+    elasticity ~0.01; measured).  So the differences use steps 2e-3 and 4e-3 with Richardson
+    extrapolation (truncation O(h^4)); measured agreement <= 1e-5.
+    """
 
     def loss(p):
         sol = ddts_jax.simulate(p, command, T_SHORT, rtol=1e-10, throw=False)
@@ -188,24 +212,32 @@ def test_grad_matches_central_differences(params, command):
     value_and_grad = jax.jit(jax.value_and_grad(loss))
     loss_jit = jax.jit(loss)
     L0, grads = value_and_grad(params)
-    assert float(L0) > 0
+    L0 = float(L0)
+    assert L0 > 0
+
+    def central(key, x, h):
+        Lp = float(loss_jit(ddts_jax.set_value(params, key, x + h)))
+        Lm = float(loss_jit(ddts_jax.set_value(params, key, x - h)))
+        return (Lp - Lm) / (2 * h)
+
     results = {}
     for key in GRAD_KEYS:
         x = float(ddts_jax.get_value(params, key))
-        h = 1e-4 * abs(x)
-        Lp = float(loss_jit(ddts_jax.set_value(params, key, x + h)))
-        Lm = float(loss_jit(ddts_jax.set_value(params, key, x - h)))
-        fd = (Lp - Lm) / (2 * h)
+        h = 2e-3 * abs(x)
+        d1, d2 = central(key, x, h), central(key, x, 2 * h)
+        fd = (4 * d1 - d2) / 3
         ad = float(ddts_jax.get_value(grads, key))
-        results[key] = (ad, fd, abs(ad - fd) / abs(fd))
-    for key, (ad, fd, rel) in results.items():
-        print(f"d loss / d {key}: grad {ad:.6e}  FD {fd:.6e}  rel diff {rel:.1e}  "
-              f"(elasticity {ad * float(ddts_jax.get_value(params, key)) / float(L0):.3f})")
-    for key, (ad, fd, rel) in results.items():
+        results[key] = (x, ad, fd, abs(ad - fd) / abs(fd))
+    for key, (x, ad, fd, rel) in results.items():
+        print(f"d loss / d {key}: grad {ad:.8e}  FD {fd:.8e}  rel diff {rel:.1e}  "
+              f"(elasticity {ad * x / L0:.3f})")
+    for key, (x, ad, fd, rel) in results.items():
         assert np.isfinite(ad)
-        # each parameter matters (elasticity > 1e-4), so the comparison is meaningful
-        assert abs(fd * float(ddts_jax.get_value(params, key))) > 1e-4 * float(L0), key
+        # each parameter matters (elasticity > 1e-3), so the comparison is meaningful
+        assert abs(fd * x) > 1e-3 * L0, key
         assert rel < 1e-4, (key, ad, fd, rel)
+    # the other leaves of the gradient exist and are finite
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree.leaves(grads))
 
 
 # ------------------------------------------------------------------- (e) no recompilation
@@ -274,12 +306,18 @@ def test_stroke_limit_reported_without_throw(params, wild_command):
     assert np.all(np.isnan(l_p[~valid])) and np.all(np.isfinite(l_p[valid]))
     act = params.actuator
     lo, hi = float(act.l_0), float(act.l_0 + act.l_pm)
-    last = l_p[valid][-1]
-    assert np.all((last >= lo) & (last <= hi))  # still inside at the last sample before t_end
-    # and the event is at the crossing: the extreme leg is within one sample of the limit
-    speed = np.abs(np.asarray(sol.ldot_p)[valid][-1]).max()
-    gap = min(np.abs(last - lo).min(), np.abs(last - hi).min())
-    assert gap <= speed * 1e-3 * 1.5 + 1e-9, (gap, speed)
+    outside = np.any((l_p < lo) | (l_p > hi), axis=1) & valid
+    assert not outside[0]
+    # The stroke condition is a boolean event, detected at the end of the solver step in
+    # which it became true (no root finding): t_end lies after the crossing, within a step.
+    k = int(np.argmax(np.any((l_p < lo) | (l_p > hi), axis=1)))  # first sample outside
+    assert k > 0 and t[k] <= t_end + 1e-12
+    leg = int(np.argmin(l_p[k]))
+    t_cross = np.interp(lo, [l_p[k, leg], l_p[k - 1, leg]], [t[k], t[k - 1]])
+    print(f"  crossing (interpolated) at {t_cross:.6f} s, t_end - crossing = "
+          f"{(t_end - t_cross) * 1e3:.3f} ms")
+    assert t_cross <= t_end < t_cross + 2e-3
+    assert l_p[valid].min() > lo - 0.01  # barely outside when stopped
 
 
 def test_stroke_limit_raises_with_throw(params, wild_command):
