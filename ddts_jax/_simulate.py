@@ -9,6 +9,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
 from ._commands import AbstractCommand
@@ -96,12 +97,13 @@ def _outputs(params: Params, command: AbstractCommand, t, y: State):
     return frames.l_p, ldot_p, pose_c, l_c
 
 
-def _stroke_event(t, y: State, args, **kwargs):
-    params = args[0]
+def stroke_margin(params: Params, y: State) -> Array:
+    """Smallest distance of any leg to either end of its stroke [l_0, l_0 + l_pm], m
+    (negative when a leg is outside)."""
     r_s = leg_vectors(params.geometry, y.r_I, rotation_matrix(y.euler))
     l_p = jnp.sqrt(jnp.sum(r_s**2, axis=-1))
     act = params.actuator
-    return jnp.any((l_p < act.l_0) | (l_p > act.l_0 + act.l_pm))
+    return jnp.min(jnp.minimum(l_p - act.l_0, act.l_0 + act.l_pm - l_p))
 
 
 @eqx.filter_jit
@@ -130,11 +132,12 @@ def _solve(
     def scaled_field(t, yh, args):
         return vector_field(t, unscale(yh), args).to_flat() / scale
 
-    def stroke(t, yh, args, **kwargs):
-        return _stroke_event(t, unscale(yh), args)
+    # (diffrax calls event functions with keywords t, y, args)
+    def stroke(t, y, args, **kwargs):  # real-valued: the root finder locates the crossing
+        return stroke_margin(args[0], unscale(y))
 
-    def nonfinite(t, yh, args, **kwargs):
-        return jnp.logical_not(jnp.all(jnp.isfinite(yh)))
+    def nonfinite(t, y, args, **kwargs):
+        return jnp.logical_not(jnp.all(jnp.isfinite(y)))
 
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(scaled_field),
@@ -147,7 +150,9 @@ def _solve(
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
         adjoint=adjoint,
-        event=diffrax.Event((stroke, nonfinite)),
+        event=diffrax.Event(
+            (stroke, nonfinite), root_finder=optx.Newton(rtol=1e-10, atol=1e-10)
+        ),
         max_steps=max_steps,
         throw=throw,
         progress_meter=diffrax.TqdmProgressMeter() if progress else diffrax.NoProgressMeter(),

@@ -306,18 +306,22 @@ def test_stroke_limit_reported_without_throw(params, wild_command):
     assert np.all(np.isnan(l_p[~valid])) and np.all(np.isfinite(l_p[valid]))
     act = params.actuator
     lo, hi = float(act.l_0), float(act.l_0 + act.l_pm)
-    outside = np.any((l_p < lo) | (l_p > hi), axis=1) & valid
-    assert not outside[0]
-    # The stroke condition is a boolean event, detected at the end of the solver step in
-    # which it became true (no root finding): t_end lies after the crossing, within a step.
-    k = int(np.argmax(np.any((l_p < lo) | (l_p > hi), axis=1)))  # first sample outside
-    assert k > 0 and t[k] <= t_end + 1e-12
-    leg = int(np.argmin(l_p[k]))
-    t_cross = np.interp(lo, [l_p[k, leg], l_p[k - 1, leg]], [t[k], t[k - 1]])
-    print(f"  crossing (interpolated) at {t_cross:.6f} s, t_end - crossing = "
-          f"{(t_end - t_cross) * 1e3:.3f} ms")
-    assert t_cross <= t_end < t_cross + 2e-3
-    assert l_p[valid].min() > lo - 0.01  # barely outside when stopped
+    # The stroke margin is a real-valued event located by a root finder: every sample up to
+    # t_end lies inside the stroke and t_end is the crossing time itself.  Extrapolate the
+    # leg that is about to leave from the last valid sample with its rate and acceleration.
+    assert l_p[valid].min() >= lo - 1e-9 and l_p[valid].max() <= hi + 1e-9
+    k = int(np.flatnonzero(valid)[-1])
+    leg = int(np.argmin(np.minimum(l_p[k] - lo, hi - l_p[k])))
+    ldot = np.asarray(sol.ldot_p)[:, leg]
+    lddot = (ldot[k] - ldot[k - 1]) / (t[k] - t[k - 1])
+    target = lo if l_p[k, leg] - lo < hi - l_p[k, leg] else hi
+    dt = np.roots([0.5 * lddot, ldot[k], l_p[k, leg] - target])
+    dt = float(np.min(dt[(np.isreal(dt)) & (dt.real >= 0)].real))
+    t_cross = t[k] + dt
+    print(f"  crossing (extrapolated) at {t_cross:.7f} s, t_end - crossing = "
+          f"{(t_end - t_cross) * 1e6:.2f} us")
+    assert t[k] <= t_end < t[k] + (t[1] - t[0])
+    assert abs(t_end - t_cross) < 2e-5
 
 
 def test_stroke_limit_raises_with_throw(params, wild_command):
