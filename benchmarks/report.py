@@ -1,0 +1,243 @@
+#!/usr/bin/env python
+"""Markdown tables from the benchmark results (`benchmarks/run.py` writes results.json).
+
+    python benchmarks/report.py [benchmarks/results.json] [--update-readme benchmarks/README.md]
+
+Prints the tables; with `--update-readme FILE` also replaces the text between the markers
+`<!-- bench:start -->` and `<!-- bench:end -->` in FILE (written atomically).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import sys
+import tempfile
+from pathlib import Path
+
+START, END = "<!-- bench:start -->", "<!-- bench:end -->"
+HERE = Path(__file__).resolve().parent
+
+
+def g(x, digits: int = 3) -> str:
+    """A number to `digits` significant figures, with thousands separators when large."""
+    if x is None:
+        return "-"
+    if isinstance(x, str):
+        return x
+    x = float(x)
+    if x != x:
+        return "nan"
+    if abs(x) >= 10**digits:
+        return f"{x:,.0f}"
+    return f"{x:.{digits}g}"
+
+
+def span(s: dict | None, scale: float = 1.0, unit: str = "") -> str:
+    """'median (min-max) unit' of a summary dict."""
+    if not s:
+        return "-"
+    return f"{g(s['median'] * scale)} ({g(s['min'] * scale)}-{g(s['max'] * scale)}){unit}"
+
+
+def _get(d: dict, *keys):
+    for k in keys:
+        if isinstance(d, dict) and k in d:
+            d = d[k]
+        elif isinstance(d, list) and isinstance(k, int) and -len(d) <= k < len(d):
+            d = d[k]
+        else:
+            return None
+    return d
+
+
+def markdown(r: dict) -> str:
+    m = r.get("machine", {})
+    v = m.get("versions", {})
+    cfg = r.get("config", {})
+    lines = []
+    sizes = ", ".join(str(b) for b in cfg.get("batch_sizes", []))
+    mode = f"{'quick' if cfg.get('quick') else 'full'} run, B = {sizes}" if sizes else "run"
+    lines.append(
+        f"Measured {r.get('date', '?')} ({mode}{'' if r.get('complete') else ', INCOMPLETE'}) "
+        f"on {m.get('cpu', '?')}, {m.get('cores_available', '?')} of {m.get('cores', '?')} cores "
+        f"available, load average at start {g(_get(r, 'load_average', 'start', 0))}. "
+        + ", ".join(
+            f"{k} {v[k]}"
+            for k in ("python", "jax", "jaxlib", "diffrax", "equinox", "numpy", "scipy", "numba")
+            if v.get(k)
+        )
+        + (f"; commit {m['git_commit']}" if m.get("git_commit") else "")
+        + "."
+    )
+    lines.append("")
+
+    # ---- compile and one trajectory
+    c = r.get("compile", {})
+    t = r.get("trajectory", {})
+    head = len(lines)
+    s = c.get("simulate")
+    if s:
+        lines.append(
+            f"| `simulate` first call, t1 = 2 s (fresh process) | {g(s['first_call_s'])} s "
+            f"(compile ~ {g(s['compile_s'])} s; then {span(s['run_s'], 1e3, ' ms')} per run, "
+            f"{s['steps']} steps) |"
+        )
+    gr = c.get("grad")
+    if gr:
+        lines.append(
+            f"| `jax.jit(jax.grad(loss))` first call (fresh process) | {g(gr['first_call_s'])} s "
+            f"(compile ~ {g(gr['compile_s'])} s) |"
+        )
+    if t:
+        lines.append(
+            "| one 10 s trajectory (1 kHz output), after compile | "
+            f"{span(t['wall_s'], 1e3, ' ms')}, "
+            f"{t['steps']} steps ({t['rejected_steps']} rejected), real-time factor "
+            f"{g(t['real_time_factor'])} |"
+        )
+        lines.append(f"| compile of the 10 s trajectory (first call) | {g(t['first_call_s'])} s |")
+    for meth, sp in (_get(r, "baselines", "scipy") or {}).items():
+        lines.append(
+            f"| SciPy `solve_ivp` {meth} on the NumPy port, 2 s | {g(sp['wall_s'])} s wall, "
+            f"{sp['steps']} steps, {sp['nfev']} calls: {g(sp['sim_s_per_s'])} sim-s/s |"
+        )
+    nbc = _get(r, "baselines", "numba")
+    if nbc and "first_call_s" in nbc:
+        lines.append(
+            f"| Numba batch drivers, first call (compile or cache load) | "
+            f"{g(nbc['first_call_s'])} s, {nbc.get('threads')} threads |"
+        )
+    if len(lines) > head:
+        lines[head:head] = ["| measurement | value |", "|---|---|"]
+        lines.append("")
+
+    # ---- throughput
+    b = r.get("batch", {})
+    single, multi = b.get("single", {}), b.get("multi", {})
+    dp5, rk4 = (nbc or {}).get("dp5", {}), (nbc or {}).get("rk4", {})
+    scipy = _get(r, "baselines", "scipy", "RK45")
+    Bs = sorted({int(k) for k in list(single) + list(multi) + list(dp5) + list(rk4)})
+    if Bs:
+        lines.append(
+            "Throughput in simulated seconds per wall second (B trajectories of "
+            f"{g(b.get('t1', 2.0))} s, output at {g(b.get('rate', 100.0))} Hz, "
+            "median of repeats; x = ddts_jax / baseline, best of the two ddts_jax "
+            "columns):"
+        )
+        lines.append("")
+        lines.append(
+            "| B | ddts_jax 1 proc | ddts_jax 2 procs | Numba DP5 | Numba RK4 | x DP5 | "
+            "x RK4 | x SciPy RK45 | steps | 1 proc wall s | compile s |"
+        )
+        lines.append("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+        for B in Bs:
+            k = str(B)
+            s1 = _get(single, k, "sim_s_per_s")
+            s2 = _get(multi, k, "sim_s_per_s")
+            d5 = _get(dp5, k, "sim_s_per_s")
+            r4 = _get(rk4, k, "sim_s_per_s")
+            best = max([x for x in (s1, s2) if x is not None], default=None)
+
+            def ratio(base, best=best):
+                return g(best / base, 2) if best and base else "-"
+
+            steps = (
+                f"{single[k]['steps_min']}-{single[k]['steps_max']}"
+                if k in single and "steps_min" in single[k]
+                else "-"
+            )
+            lines.append(
+                f"| {B} | {g(s1)} | {g(s2) if k in multi else '-'} | {g(d5)} | {g(r4)} | "
+                f"{ratio(d5)} | {ratio(r4)} | {ratio(scipy and scipy['sim_s_per_s'])} | {steps} | "
+                f"{span(_get(single, k, 'wall_s'))} | {g(_get(single, k, 'compile_s', 0))} |"
+            )
+        lines.append("")
+
+    # ---- gradients
+    gd = r.get("gradients")
+    if gd:
+        w = gd["wall_s"]
+        lines.append(
+            f"Derivatives of a {g(gd['t1'])} s run w.r.t. {len(gd['keys'])} parameters "
+            "(median after compile):"
+        )
+        lines.append("")
+        lines.append("| computation | wall (min-max) | / forward | first call s |")
+        lines.append("|---|---:|---:|---:|")
+        fwd = w["forward"]["median"]
+        for key, label in (
+            ("forward", "forward loss `mean((l_p - l_c)^2)`"),
+            ("grad", "`jax.grad` of the loss (reverse mode)"),
+            ("forward_fwdmode", "forward residuals, `ForwardMode` adjoint"),
+            ("jacfwd", f"`jax.jacfwd` of the {gd['n_residuals']} residuals"),
+        ):
+            lines.append(
+                f"| {label} | {span(w[key], 1e3, ' ms')} | {g(w[key]['median'] / fwd)} | "
+                f"{g(gd['first_call_s'][key])} |"
+            )
+        lines.append("")
+        lines.append(
+            f"grad vs the Jacobian's 2/N J^T r: relative difference "
+            f"{g(gd['grad_vs_jacobian_rel_diff'], 2)}."
+        )
+        lines.append("")
+
+    # ---- memory
+    mem = r.get("memory")
+    if mem:
+        lines.append(
+            f"Memory, B = {mem['B']} in one process: peak RSS "
+            f"{g(mem['ru_maxrss_children_kib'] / 2**20)} GiB (`ru_maxrss` of the child; "
+            f"{g(mem['maxrss_after_import_kib'] / 2**20)} GiB after importing), saved "
+            f"outputs {g(mem['output_bytes_formula'] / 2**20)} MiB (B x "
+            f"{mem['n_samples']} samples x {mem['float64_channels']} float64 channels x "
+            "8 bytes)."
+        )
+        lines.append("")
+    if r.get("errors"):
+        lines.append(
+            "Sections that failed: " + ", ".join(sorted(r["errors"])) + " (see results.json)."
+        )
+        lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def update_readme(path: Path, text: str) -> None:
+    src = path.read_text()
+    pattern = re.compile(re.escape(START) + r".*?" + re.escape(END), re.S)
+    if not pattern.search(src):
+        raise SystemExit(f"{path}: markers {START} ... {END} not found")
+    new = pattern.sub(lambda _: f"{START}\n{text}{END}", src, count=1)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(new)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("results", nargs="?", type=Path, default=HERE / "results.json")
+    ap.add_argument("--update-readme", type=Path, metavar="FILE")
+    args = ap.parse_args(argv)
+    try:
+        results = json.loads(args.results.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        print(f"{args.results}: cannot read results: {exc}", file=sys.stderr)
+        return 2
+    text = markdown(results)
+    print(text, end="")
+    if args.update_readme:
+        update_readme(args.update_readme, text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
