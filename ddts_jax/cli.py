@@ -7,9 +7,10 @@ turns errors into one-line messages and exit statuses:
 - 1: the simulation failed (solver failure, non-finite state, a leg left its stroke);
 - 2: bad input (arguments, parameter or command files, output paths).
 
-Each subcommand is one `_Subcommand` entry of `SUBCOMMANDS`: a function that adds its
-arguments and a function that runs it (returning the exit status).  Only implemented
-subcommands are registered.
+Each subcommand is one `Subcommand` entry: a function that adds its arguments and a function
+that runs it (returning the exit status).  `simulate` lives here; the others live with their
+subpackage (`ddts_jax/<package>/_cli.py` defines `SUBCOMMAND`) and are listed, by module name,
+in `SUBCOMMAND_MODULES`.  Only implemented subcommands are registered.
 """
 
 from __future__ import annotations
@@ -30,17 +31,17 @@ PROGRESS_AFTER = 2.0  # s of simulated time; longer runs show a progress bar
 PLOT_SUFFIXES = (".png",)
 
 
-class _BadInput(Exception):
+class BadInput(Exception):
     """Bad command-line input (exit status 2); the message is printed as one line."""
 
 
 class _Parser(argparse.ArgumentParser):
     # argparse prints the usage and exits on a bad argument; turn that into one line.
     def error(self, message: str):
-        raise _BadInput(message)
+        raise BadInput(message)
 
 
-class _Subcommand(NamedTuple):
+class Subcommand(NamedTuple):
     name: str
     help: str
     description: str
@@ -52,7 +53,7 @@ class _Subcommand(NamedTuple):
 # --- argument types ----------------------------------------------------------------------
 
 
-def _positive_float(unit: str) -> Callable[[str], float]:
+def positive_float(unit: str) -> Callable[[str], float]:
     def parse(text: str) -> float:
         try:
             value = float(text)
@@ -66,18 +67,18 @@ def _positive_float(unit: str) -> Callable[[str], float]:
     return parse
 
 
-def _check_output_path(path: Path, what: str, suffixes: Sequence[str]) -> None:
-    """Raise `_BadInput` unless `path` has a known suffix and a writable existing folder."""
+def check_output_path(path: Path, what: str, suffixes: Sequence[str]) -> None:
+    """Raise `BadInput` unless `path` has a known suffix and a writable existing folder."""
     if path.suffix.lower() not in suffixes:
         got = f"suffix {path.suffix!r}" if path.suffix else "no suffix"
-        raise _BadInput(f"{what} {path}: unknown format ({got}; use one of {', '.join(suffixes)})")
+        raise BadInput(f"{what} {path}: unknown format ({got}; use one of {', '.join(suffixes)})")
     folder = path.parent
     if not folder.is_dir():
-        raise _BadInput(f"{what} {path}: folder {str(folder)!r} does not exist")
+        raise BadInput(f"{what} {path}: folder {str(folder)!r} does not exist")
     if not os.access(folder, os.W_OK | os.X_OK):
-        raise _BadInput(f"{what} {path}: folder {str(folder)!r} is not writable")
+        raise BadInput(f"{what} {path}: folder {str(folder)!r} is not writable")
     if path.is_dir():
-        raise _BadInput(f"{what} {path}: is a directory")
+        raise BadInput(f"{what} {path}: is a directory")
 
 
 # --- ddts simulate -----------------------------------------------------------------------
@@ -133,11 +134,11 @@ def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
              "default: the embedded sine command",
     )  # fmt: skip
     parser.add_argument(
-        "--t1", metavar="SECONDS", type=_positive_float("seconds"), default=DEFAULT_T1,
+        "--t1", metavar="SECONDS", type=positive_float("seconds"), default=DEFAULT_T1,
         help=f"end time of the run, s (default {DEFAULT_T1:g})",
     )  # fmt: skip
     parser.add_argument(
-        "--rate", metavar="HZ", type=_positive_float("Hz"), default=DEFAULT_RATE,
+        "--rate", metavar="HZ", type=positive_float("Hz"), default=DEFAULT_RATE,
         help=f"output sample rate, Hz (default {DEFAULT_RATE:g})",
     )  # fmt: skip
     parser.add_argument(
@@ -154,7 +155,7 @@ def _write(path: Path, write: Callable[[], None]) -> None:
     try:
         write()
     except OSError as err:
-        raise _BadInput(f"{path}: cannot write: {err.strerror or err}") from None
+        raise BadInput(f"{path}: cannot write: {err.strerror or err}") from None
 
 
 def _source_name(path: Path | None, default: str) -> str:
@@ -174,9 +175,9 @@ def _run_simulate(args: argparse.Namespace) -> int:
     from .io import atomic_write_bytes
 
     if args.out is not None:
-        _check_output_path(args.out, "output file", tuple(RESULT_FORMATS))
+        check_output_path(args.out, "output file", tuple(RESULT_FORMATS))
     if args.plot is not None:
-        _check_output_path(args.plot, "plot file", PLOT_SUFFIXES)
+        check_output_path(args.plot, "plot file", PLOT_SUFFIXES)
 
     params = load_params(args.params)  # InputError -> exit 2 (in main)
     command = load_command(args.command)
@@ -208,7 +209,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
         if png is not None:
             _write(args.plot, lambda: atomic_write_bytes(args.plot, png))
             written.append(args.plot)
-    except _BadInput:
+    except BadInput:
         for path in written:  # all or nothing: do not leave the first file behind
             path.unlink(missing_ok=True)
         raise
@@ -224,8 +225,8 @@ def _run_simulate(args: argparse.Namespace) -> int:
 
 # --- the table of subcommands ------------------------------------------------------------
 
-SUBCOMMANDS: tuple[_Subcommand, ...] = (
-    _Subcommand(
+SUBCOMMANDS: tuple[Subcommand, ...] = (
+    Subcommand(
         name="simulate",
         help="simulate one run; write the channels (CSV/Parquet/HDF5) and a plot",
         description="Simulate the DDTS table under a motion command, from the closed-loop\n"
@@ -236,6 +237,17 @@ SUBCOMMANDS: tuple[_Subcommand, ...] = (
     ),
 )
 
+#: modules defining a `SUBCOMMAND` (one line each, added as each subcommand is implemented).
+SUBCOMMAND_MODULES: tuple[str, ...] = ()
+
+
+def all_subcommands() -> tuple[Subcommand, ...]:
+    import importlib
+
+    extra = tuple(importlib.import_module(m).SUBCOMMAND for m in SUBCOMMAND_MODULES)
+    return SUBCOMMANDS + extra
+
+
 _MAIN_EPILOG = """\
 exit status: 0 success, 1 simulation failed, 2 bad input (one line on stderr, no traceback).
 Run 'ddts SUBCOMMAND --help' for the options, defaults, units and file formats of each.
@@ -243,7 +255,7 @@ Run 'ddts SUBCOMMAND --help' for the options, defaults, units and file formats o
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The `ddts` argument parser, one sub-parser per entry of `SUBCOMMANDS`."""
+    """The `ddts` argument parser, one sub-parser per subcommand."""
     from . import __version__
 
     parser = _Parser(
@@ -257,7 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(
         title="subcommands", dest="subcommand", metavar="SUBCOMMAND", required=True
     )
-    for spec in SUBCOMMANDS:
+    for spec in all_subcommands():
         p = sub.add_parser(
             spec.name,
             help=spec.help,
@@ -284,7 +296,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return args._run(args)
     except SystemExit as exit_:  # --help, --version
         return exit_.code if isinstance(exit_.code, int) else EXIT_OK
-    except (_BadInput, InputError) as err:
+    except (BadInput, InputError) as err:
         _fail(f"error: {err}")
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
