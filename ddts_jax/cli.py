@@ -238,7 +238,12 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
 )
 
 #: modules defining a `SUBCOMMAND` (one line each, added as each subcommand is implemented).
-SUBCOMMAND_MODULES: tuple[str, ...] = ()
+SUBCOMMAND_MODULES: tuple[str, ...] = (
+    "ddts_jax.analysis._cli_modes",
+    "ddts_jax.analysis._cli_freqresp",
+    "ddts_jax.analysis._cli_workspace",
+    "ddts_jax.sweep._cli",
+)
 
 
 def all_subcommands() -> tuple[Subcommand, ...]:

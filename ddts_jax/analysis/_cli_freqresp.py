@@ -1,0 +1,116 @@
+"""`ddts freqresp`: command-to-table frequency response (linear, sine dwell, or both)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..cli import EXIT_FAILED, EXIT_OK, PLOT_SUFFIXES, BadInput, Subcommand, check_output_path
+from ..cli import positive_float
+from ._cli_common import add_params_command, csv_bytes, load, png, write_files
+
+AXES = ("x_I", "y_I", "z_I", "theta", "psi", "phi")
+
+EPILOG = """\
+Response of the table pose to a sine command of --amplitude (m, or rad for theta, psi, phi)
+on one --axis, about the pose of the command file at t = 0 (default: the embedded sine
+command's centre pose), at --n frequencies log-spaced from --fmin to --fmax.
+  linear  the linearised transfer function C (jwI - A)^-1 (B0 + jw B1 - w^2 B2)
+          (see ddts modes); independent of the amplitude
+  dwell   one nonlinear simulation per frequency, all in one jax.vmap, from the closed-loop
+          equilibrium; after 1 s of settling the steady sinusoid at the command frequency is
+          fitted (least squares) over the whole periods of a window of 4 periods of fmin
+  both    both, overlaid in the plot
+The coulomb band makes the dwell amplitude-dependent (linear: viscous F_f/v_bw at rest);
+--no-friction-band sets F_f = 0 for both.
+
+bode.csv columns: method, frequency_hz, gain_db, phase_deg (commanded axis: table / command,
+dB and degrees, unwrapped), then gain_db_<axis>, phase_deg_<axis> for the other five axes
+(cross-coupling: that pose component / commanded amplitude).
+
+Printed per method: the -3 dB bandwidth and the frequency of 90 degrees phase lag of the
+commanded axis (nan where not reached between fmin and fmax).
+
+exit status: 0 success; 1 a dwell simulation failed; 2 bad input
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_params_command(p, "command file: its pose at t = 0 is the centre of the sine "
+                          "(default: the embedded sine command)")  # fmt: skip
+    p.add_argument("--axis", required=True, metavar="AXIS",
+                   help="commanded axis: " + ", ".join(AXES))  # fmt: skip
+    p.add_argument("--amplitude", required=True, metavar="A", type=positive_float("m or rad"),
+                   help="sine amplitude, m (x_I, y_I, z_I) or rad (theta, psi, phi)")  # fmt: skip
+    p.add_argument("--fmin", metavar="HZ", type=positive_float("Hz"), default=0.5,
+                   help="lowest frequency, Hz (default 0.5)")  # fmt: skip
+    p.add_argument("--fmax", metavar="HZ", type=positive_float("Hz"), default=50.0,
+                   help="highest frequency, Hz (default 50)")  # fmt: skip
+    p.add_argument("--n", metavar="N", type=int, default=30,
+                   help="number of frequencies, log-spaced (default 30)")  # fmt: skip
+    p.add_argument("--method", choices=("linear", "dwell", "both"), default="linear",
+                   help="linear (default), dwell or both")  # fmt: skip
+    p.add_argument("--no-friction-band", action="store_true",
+                   help="no coulomb friction (F_f = 0) in both methods")  # fmt: skip
+    p.add_argument("--out", metavar="FILE.csv", type=Path, default=None, help="write bode.csv")
+    p.add_argument("--plot", metavar="FILE.png", type=Path, default=None, help="Bode plot")
+
+
+def run(args: argparse.Namespace) -> int:
+    from . import frequency_response
+    from ._freqresp import bandwidth
+
+    if args.axis not in AXES:
+        raise BadInput(f"--axis: unknown axis {args.axis!r}; use one of {', '.join(AXES)}")
+    if not args.fmin < args.fmax:
+        raise BadInput(f"--fmin {args.fmin:g} Hz must be below --fmax {args.fmax:g} Hz")
+    if args.n < 2:
+        raise BadInput(f"--n: need at least 2 frequencies, got {args.n}")
+    for path, what, suf in ((args.out, "output file", (".csv",)),
+                            (args.plot, "plot file", PLOT_SUFFIXES)):  # fmt: skip
+        if path is not None:
+            check_output_path(path, what, suf)
+    params, command = load(args)
+    f = np.geomspace(args.fmin, args.fmax, args.n)
+    methods = ("linear", "dwell") if args.method == "both" else (args.method,)
+    bodes = []
+    for m in methods:
+        try:
+            bodes.append(frequency_response(params, command, args.axis, args.amplitude, f,
+                                            method=m,
+                                            friction_band=not args.no_friction_band))  # fmt: skip
+        except RuntimeError as err:
+            print(f"ddts: {' '.join(str(err).split())}", file=__import__("sys").stderr)
+            return EXIT_FAILED
+        except ValueError as err:  # e.g. the centre pose outside the stroke
+            raise BadInput(str(err)) from None
+    for b in bodes:
+        f3, f90 = bandwidth(b)
+        print(f"ddts: {b.method}: {args.axis} -3 dB bandwidth {f3:.3f} Hz, "
+              f"90 deg phase lag at {f90:.3f} Hz")  # fmt: skip
+    files = []
+    if args.out is not None:
+        rows = [r for b in bodes for r in b.rows()]
+        files.append((args.out, csv_bytes(bodes[0].columns(), rows)))
+    if args.plot is not None:
+        from ._plots import plot_bode
+
+        t = f"Command {args.axis} (amplitude {args.amplitude:g}) -> table pose"
+        files.append((args.plot, png(plot_bode(bodes, t))))
+    write_files(files)
+    return EXIT_OK
+
+
+SUBCOMMAND = Subcommand(
+    name="freqresp",
+    help="frequency response of one commanded axis: linear model and/or sine dwell",
+    description="Command-to-table frequency response (gain, phase, cross-coupling).",
+    epilog=EPILOG,
+    add_arguments=add_arguments,
+    run=run,
+)
+
+

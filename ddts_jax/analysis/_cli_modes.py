@@ -1,0 +1,106 @@
+"""`ddts modes`: eigenvalues and modes of the linearised closed loop."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from ..cli import EXIT_OK, PLOT_SUFFIXES, BadInput, Subcommand, check_output_path
+from ._cli_common import add_params_command, csv_bytes, load, png, write_files
+
+EPILOG = """\
+The Jacobian (jax.jacfwd, exact) of the full vector field at the closed-loop static
+equilibrium of the command's pose at t0 (command frozen, zero rate), its eigenvalues, and one
+row per oscillatory pair or real mode, sorted by natural frequency.  States that a
+switched-off servo branch (omega_s < 1, beta < 1, omega_v < 1) or bending = false freezes are
+left out.
+
+modes.csv columns:
+  frequency_hz     undamped natural frequency |lambda| / 2 pi, Hz
+  damping_ratio    -Re lambda / |lambda|
+  real, imag       the eigenvalue, 1/s (imag >= 0; the conjugate is not listed)
+  ke_translation, ke_rotation, ke_bending
+                   shares of the mode's kinetic energy (block-diagonal parts of
+                   1/2 u^H M u, summing to 1)
+  axis             the table pose component that moves most (kinetic-energy weighted)
+  group            the state group (x_s, p1, q_e, ...) with the largest participation
+
+--no-friction-band: the coulomb band |ldot| < v_bw acts at rest as a viscous damper
+F_f / v_bw per leg (8e4 N s/m for the reference set) and damps the linear modes strongly;
+this option linearises with F_f = 0 (what a motion above the band sees, minus the
+constant friction force).
+
+--export FILE.mat: A, B, C, D (proper state space, input = commanded pose, output = table
+pose, states = deviations from the equilibrium), B0, B1, B2 (xdot = A x + B0 u + B1 u' +
+B2 u''), x_eq, state_names, input_names, output_names.
+
+exit status: 0 success; 2 bad input (files, arguments, a commanded pose outside the stroke)
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_params_command(p, "command file; its pose at --t0 is the operating point (default: "
+                          "the embedded sine command, centre pose)")  # fmt: skip
+    p.add_argument("--t0", metavar="S", type=float, default=0.0,
+                   help="time at which the command's pose is taken, s (default 0)")  # fmt: skip
+    p.add_argument("--no-friction-band", action="store_true",
+                   help="linearise without the coulomb friction band (F_f = 0)")  # fmt: skip
+    p.add_argument("--out", metavar="FILE.csv", type=Path, default=None, help="write modes.csv")
+    p.add_argument("--plot", metavar="FILE.png", type=Path, default=None,
+                   help="eigenvalue map and damping against frequency")  # fmt: skip
+    p.add_argument("--export", metavar="FILE.mat", type=Path, default=None,
+                   help="write the linear model (MATLAB .mat)")  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    from . import MODE_COLUMNS, linearize, modes
+    from ._linearize import stroke_violation
+
+    if not math.isfinite(args.t0):
+        raise BadInput(f"--t0: must be a finite number of seconds, got {args.t0}")
+    for path, what, suf in ((args.out, "output file", (".csv",)),
+                            (args.plot, "plot file", PLOT_SUFFIXES),
+                            (args.export, "export file", (".mat",))):  # fmt: skip
+        if path is not None:
+            check_output_path(path, what, suf)
+    params, command = load(args)
+    reason = stroke_violation(params, command.pose(args.t0))
+    if reason is not None:
+        raise BadInput(f"commanded pose at t0 = {args.t0:g} s is outside the workspace: {reason}")
+    model = linearize(params, command, args.t0, friction_band=not args.no_friction_band)
+    rows = modes(model)
+    print(f"ddts: {model.A.shape[0]} states, {len(rows)} modes "
+          f"({'no friction band' if args.no_friction_band else 'friction band included'})")  # fmt: skip
+    print(f"{'f (Hz)':>9} {'zeta':>7} {'trans':>6} {'rot':>6} {'bend':>6}  axis   group")
+    for m in rows:
+        if m.frequency_hz < 60 and m.imag > 0:
+            print(f"{m.frequency_hz:9.3f} {m.damping_ratio:7.3f} {m.ke_translation:6.2f} "
+                  f"{m.ke_rotation:6.2f} {m.ke_bending:6.2f}  {m.axis:6} {m.group}")  # fmt: skip
+    files = []
+    if args.out is not None:
+        files.append((args.out, csv_bytes(MODE_COLUMNS, [list(m) for m in rows])))
+    if args.plot is not None:
+        from ._plots import plot_modes
+
+        files.append((args.plot, png(plot_modes(rows))))
+    if args.export is not None:
+        import io
+
+        from scipy.io import savemat
+
+        buf = io.BytesIO()
+        savemat(buf, model.mat_dict())
+        files.append((args.export, buf.getvalue()))
+    write_files(files)
+    return EXIT_OK
+
+
+SUBCOMMAND = Subcommand(
+    name="modes",
+    help="linearise at the closed-loop equilibrium; eigenvalues and modes (CSV, plot, .mat)",
+    description="Modes of the linearised DDTS closed loop at the equilibrium of a command pose.",
+    epilog=EPILOG,
+    add_arguments=add_arguments,
+    run=run,
+)

@@ -1,0 +1,185 @@
+"""Command-to-table frequency response: linearised transfer function and nonlinear sine dwell.
+
+`linear`: G(jw) = C (jwI - A)^-1 (B0 + jw B1 - w^2 B2) of `linearize` (exact Jacobians).
+`dwell`: one nonlinear `simulate` per frequency (all frequencies in one `jax.vmap`: a batch
+of `SineCommand`s) with amplitude `amplitude` on the commanded axis, from the closed-loop
+equilibrium; after a settling time the steady-state response of each pose component is fitted
+by least squares with a sin + cos + offset + drift at the command frequency over a whole
+number of periods at the end of the run.  Gain = fitted amplitude / commanded amplitude
+(dB), phase of the table relative to the command (degrees, unwrapped along frequency).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._commands import POSE_NAMES, AbstractCommand, ExternalLoad, SineCommand
+from .._params import Params
+from ._linearize import linearize, without_friction_band
+
+BODE_AXES = POSE_NAMES
+METHODS = ("linear", "dwell")
+
+
+class Bode(NamedTuple):
+    """A frequency response of one commanded axis into all six pose components.
+
+    `gain_db[:, j]`, `phase_deg[:, j]`: response of pose component `BODE_AXES[j]` (the
+    commanded one and the five cross-axes) to the commanded axis `axis`.
+    """
+
+    method: str
+    axis: str
+    frequency_hz: np.ndarray
+    response: np.ndarray  # complex (nf, 6): table pose amplitude / commanded amplitude
+
+    @property
+    def gain_db(self) -> np.ndarray:
+        with np.errstate(divide="ignore"):
+            return 20.0 * np.log10(np.abs(self.response))
+
+    @property
+    def phase_deg(self) -> np.ndarray:
+        return np.degrees(np.unwrap(np.angle(self.response), axis=0))
+
+    def columns(self) -> tuple[str, ...]:
+        others = [a for a in BODE_AXES if a != self.axis]
+        return ("method", "frequency_hz", "gain_db", "phase_deg",
+                *[c for a in others for c in (f"gain_db_{a}", f"phase_deg_{a}")])  # fmt: skip
+
+    def rows(self) -> list[list]:
+        k = BODE_AXES.index(self.axis)
+        g, p = self.gain_db, self.phase_deg
+        order = [k] + [j for j in range(6) if j != k]
+        return [[self.method, float(f)] + [float(x) for j in order for x in (g[i, j], p[i, j])]
+                for i, f in enumerate(self.frequency_hz)]  # fmt: skip
+
+
+def _axis_index(axis: str) -> int:
+    if axis not in BODE_AXES:
+        raise ValueError(f"unknown axis {axis!r}; use one of {', '.join(BODE_AXES)}")
+    return BODE_AXES.index(axis)
+
+
+def _crossing(f: np.ndarray, y: np.ndarray, level: float) -> float:
+    """First frequency where y falls below `level` (linear interpolation in log f)."""
+    below = np.flatnonzero(y < level)
+    if below.size == 0:
+        return float("nan")
+    i = int(below[0])
+    if i == 0:
+        return float(f[0])
+    t = (y[i - 1] - level) / (y[i - 1] - y[i])
+    return float(np.exp(np.log(f[i - 1]) + t * (np.log(f[i]) - np.log(f[i - 1]))))
+
+
+def bandwidth(bode: Bode) -> tuple[float, float]:
+    """(-3 dB bandwidth, frequency of 90 degrees phase lag), Hz, of the commanded axis;
+    NaN where the response does not get there within the frequencies of `bode`."""
+    k = BODE_AXES.index(bode.axis)
+    f = bode.frequency_hz
+    return _crossing(f, bode.gain_db[:, k], -3.0), _crossing(f, bode.phase_deg[:, k], -90.0)
+
+
+def _linear(params, command, k, f, friction_band):
+    model = linearize(params, command, 0.0, friction_band=friction_band)
+    return model.transfer(f)[:, :, k]
+
+
+def dwell_commands(center, k: int, amplitude: float, frequency_hz, external) -> SineCommand:
+    """A batch of `SineCommand`s (leading axis = frequency) on pose component `k`."""
+    f = jnp.asarray(frequency_hz, dtype=jnp.float64)
+    n = f.shape[0]
+    delta = jnp.zeros(6).at[k].set(amplitude)
+    ext = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), external)
+    return SineCommand(
+        x0=jnp.broadcast_to(center, (n, 6)),
+        delta=jnp.broadcast_to(delta, (n, 6)),
+        omega_c=2.0 * jnp.pi * f,
+        external=ext,
+    )
+
+
+def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> np.ndarray:
+    """Least-squares complex amplitude c of y(t) ~ Im(c e^{j 2 pi f t}) + offset + drift;
+    y has shape (time, channels); returns (channels,) complex."""
+    w = 2 * np.pi * f
+    tc = t - t.mean()
+    X = np.stack([np.sin(w * t), np.cos(w * t), np.ones_like(t), tc], axis=1)
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    return coef[0] + 1j * coef[1]
+
+
+def _dwell(params, command, k, amplitude, f, settle, periods, rtol, samples_per_period):
+    from .._simulate import STATUS_TEXT, simulate
+
+    center = jnp.asarray(command.pose(0.0))
+    window = periods / float(f.min())
+    t1 = settle + window
+    rate = samples_per_period * float(f.max())
+    cmds = dwell_commands(center, k, amplitude, f, ExternalLoad.none())
+
+    @jax.vmap
+    def run(cmd):
+        sol = simulate(params, cmd, t1, rate=rate, rtol=rtol, throw=False)
+        return sol.t, sol.pose, sol.status
+
+    t, pose, status = (np.asarray(a) for a in run(cmds))
+    bad = np.flatnonzero(status != 0)
+    if bad.size:
+        i = int(bad[0])
+        raise RuntimeError(f"dwell at {f[i]:g} Hz failed: {STATUS_TEXT[int(status[i])]}")
+    out = np.zeros((f.size, 6), dtype=complex)
+    for i, fi in enumerate(f):
+        n_per = max(periods, int(np.floor(window * fi)))
+        sel = t[i] >= t1 - n_per / fi - 1e-12
+        out[i] = fit_sinusoid(t[i][sel], pose[i][sel] - np.asarray(center), fi) / amplitude
+    return out
+
+
+def frequency_response(
+    params: Params,
+    command: AbstractCommand,
+    axis: str,
+    amplitude: float,
+    frequency_hz,
+    *,
+    method: str = "linear",
+    friction_band: bool = True,
+    settle: float = 1.0,
+    periods: int = 4,
+    rtol: float = 1e-8,
+    samples_per_period: float = 20.0,
+) -> Bode:
+    """Response of the table pose to a sine command on `axis` about the pose of `command` at
+    t = 0 (its external load is not applied).
+
+    **Arguments:**
+    - `axis`: one of `BODE_AXES` (x_I, y_I, z_I, theta, psi, phi); `amplitude` in m or rad
+      (used by `dwell`; the linear response does not depend on it).
+    - `frequency_hz`: the frequencies, Hz.  `method`: `"linear"` or `"dwell"`.
+    - `friction_band`: `False` sets F_f = 0 (no coulomb friction) for both methods.
+    - dwell only: `settle` (s) before the fit window; the window holds at least `periods`
+      periods of the lowest frequency (each frequency is fitted over the whole periods that
+      fit in it); `rtol` of the integrator; output samples per period of the highest frequency.
+    """
+    k = _axis_index(axis)
+    f = np.asarray(frequency_hz, dtype=float)
+    if f.ndim != 1 or f.size == 0 or not np.all(f > 0):
+        raise ValueError("frequencies must be a non-empty 1-D array of positive values")
+    if not friction_band:
+        params = without_friction_band(params)
+    if method == "linear":
+        resp = _linear(params, command, k, f, True)
+    elif method == "dwell":
+        resp = _dwell(params, command, k, float(amplitude), f, settle, periods, rtol,
+                      samples_per_period)  # fmt: skip
+    else:
+        raise ValueError(f"unknown method {method!r}; use 'linear' or 'dwell'")
+    return Bode(method, axis, f, resp)
+
+
