@@ -21,7 +21,7 @@ from jaxtyping import Array, Float
 
 from ._actuator import actuator_inertia, lateral_stiffness
 from ._kinematics import ActuatorFrames, cross
-from ._linalg import cho_solve_spd, gram, matvec, vecmat
+from ._linalg import cho_solve_spd, gram, matvec, rows_dot, rows_weighted_sum
 from ._params import Params
 
 A6 = Float[Array, "6"]
@@ -29,12 +29,11 @@ A6 = Float[Array, "6"]
 
 def table_block(params: Params, frames: ActuatorFrames) -> Float[Array, "6 6"]:
     """M[0:6, 0:6] (eqs 80, 89 with the velocity terms dropped)."""
-    tab, act = params.table, params.actuator
+    act = params.actuator
     I_A, _ = actuator_inertia(act, frames.l_p)
     m_L = I_A / frames.l_p**2  # eq 32
-    rigid = jnp.zeros((6, 6)).at[:3, :3].set(tab.m_T * jnp.eye(3)).at[3:, 3:].set(tab.I_T)
     m_p = jnp.full((6,), act.m_p)
-    return rigid + gram(m_p, frames.J) + gram(m_L, frames.Gy) + gram(m_L, frames.Gz)
+    return _rigid_block(params) + gram(m_p, frames.J) + gram(m_L, frames.Gy) + gram(m_L, frames.Gz)
 
 
 def mass_matrix(params: Params, frames: ActuatorFrames) -> Float[Array, "n n"]:
@@ -65,7 +64,7 @@ def table_forces(
     the kept velocity terms m_T w x v and w x (I_T w) (eqs 80-81)."""
     tab = params.table
     gravity = tab.m_T * tab.g * A[0]  # A^T (m_T g, 0, 0): first row of A
-    F_J = vecmat(F_p, frames.J)  # sum_i F_p_i J_i
+    F_J = rows_weighted_sum(F_p, frames.J)  # sum_i F_p_i J_i
     force = F_J[:3] + gravity + F_ext - tab.m_T * cross(omega, v_T)
     moment = F_J[3:] + M_ext - cross(omega, matvec(tab.I_T, omega))
     return jnp.concatenate([force, moment])
@@ -83,6 +82,26 @@ def bending_forces(
     return -k_e[:, None] * q_e - c_e[:, None] * qdot_e
 
 
+def _weighted_gram_lower(rigid, terms):
+    """Lower triangle (nested lists of scalars) of rigid + sum_(w, G) sum_i w_i G_i^T G_i.
+
+    Written per entry (each a reduction over the six actuators), so nothing of trailing
+    size 6 is formed and the arithmetic vectorises across a `vmap` batch.
+    """
+    cols = [[G[:, j] for j in range(6)] for _, G in terms]
+    S = [[None] * 6 for _ in range(6)]
+    for j in range(6):
+        for k in range(j + 1):
+            acc = sum(w * c[j] * c[k] for (w, _), c in zip(terms, cols, strict=True))
+            S[j][k] = rigid[j, k] + jnp.sum(acc)
+    return S
+
+
+def _rigid_block(params: Params) -> Float[Array, "6 6"]:
+    tab = params.table
+    return jnp.zeros((6, 6)).at[:3, :3].set(tab.m_T * jnp.eye(3)).at[3:, 3:].set(tab.I_T)
+
+
 def accelerations(
     params: Params, frames: ActuatorFrames, C6: A6, C_e: Float[Array, "6 2"]
 ) -> tuple[A6, Float[Array, "6 2"]]:
@@ -92,22 +111,24 @@ def accelerations(
     qddot_e_i = C_e_i/m_q - b_i G_i . udot6 and
     [M66 - sum m_q b_i^2 (Gy^T Gy + Gz^T Gz)] udot6 = C6 - sum b_i (Gy C_ey + Gz C_ez).
     The Schur matrix equals diag(m_T, I_T) + sum [m_p J^T J + (I_A - m_q l_c^2)/l_p^2 (...)],
-    positive definite when I_A > m_q l_c^2 (checked when parameters are loaded).
+    positive definite when I_A > m_q l_c^2 (checked when parameters are loaded); it is
+    solved by an unrolled Cholesky factorisation.
     """
-    if not params.model.bending:
-        udot6 = cho_solve_spd(table_block(params, frames), C6)
-        return udot6, jnp.zeros((6, 2))
     act = params.actuator
     l_p = frames.l_p
     I_A, m_q = actuator_inertia(act, l_p)
+    m_p = jnp.full((6,), act.m_p)
+    rigid = _rigid_block(params)
+    if not params.model.bending:
+        m_L = I_A / l_p**2
+        terms = ((m_p, frames.J), (m_L, frames.Gy), (m_L, frames.Gz))
+        S = _weighted_gram_lower(rigid, terms)
+        return cho_solve_spd(S, C6), jnp.zeros((6, 2))
     b = act.l_c / l_p
     m_S = (I_A - m_q * act.l_c**2) / l_p**2
-    tab = params.table
-    rigid = jnp.zeros((6, 6)).at[:3, :3].set(tab.m_T * jnp.eye(3)).at[3:, 3:].set(tab.I_T)
-    S = rigid + gram(jnp.full((6,), act.m_p), frames.J)
-    S = S + gram(m_S, frames.Gy) + gram(m_S, frames.Gz)
-    rhs = C6 - vecmat(b * C_e[:, 0], frames.Gy) - vecmat(b * C_e[:, 1], frames.Gz)
+    S = _weighted_gram_lower(rigid, ((m_p, frames.J), (m_S, frames.Gy), (m_S, frames.Gz)))
+    rhs = C6 - rows_weighted_sum(b * C_e[:, 0], frames.Gy) - rows_weighted_sum(b * C_e[:, 1], frames.Gz)
     udot6 = cho_solve_spd(S, rhs)
-    G_u = jnp.stack([matvec(frames.Gy, udot6), matvec(frames.Gz, udot6)], axis=-1)
+    G_u = jnp.stack([rows_dot(frames.Gy, udot6), rows_dot(frames.Gz, udot6)], axis=-1)
     qddot_e = C_e / m_q - b[:, None] * G_u
     return udot6, qddot_e

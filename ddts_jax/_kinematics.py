@@ -14,7 +14,6 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._linalg import matmul, matvec
 from ._params import Geometry, Params
 
 V3 = Float[Array, "3"]
@@ -74,7 +73,7 @@ def cross(a: Array, b: Array) -> Array:
 
 def leg_vectors(geometry: Geometry, r_I: V3, A: Float[Array, "3 3"]) -> Float[Array, "6 3"]:
     """Floor joint -> table joint vectors r_s in inertial axes (eqs 19, 113)."""
-    return r_I + matvec(A, geometry.r_a) - geometry.floor_joints
+    return jnp.stack(_leg_components(geometry, r_I, A), axis=-1)
 
 
 class ActuatorFrames(NamedTuple):
@@ -88,29 +87,49 @@ class ActuatorFrames(NamedTuple):
     Gz: Float[Array, "6 6"]  # [T_i3 ; r_a x T_i3] (C_z coefficients, eq 86)
 
 
+def _leg_components(geometry: Geometry, r_I: V3, A: Float[Array, "3 3"]):
+    """(r_sx, r_sy, r_sz): components of the leg vectors, each of shape (6,).
+
+    Written per component (no trailing axis of length 3): under `vmap` every quantity is
+    then a (batch, 6) array and the arithmetic vectorises across the batch.
+    """
+    ra = (geometry.r_a[:, 0], geometry.r_a[:, 1], geometry.r_a[:, 2])
+    f = (0.0, geometry.y_f, geometry.z_f)
+    return tuple(r_I[i] + A[i, 0] * ra[0] + A[i, 1] * ra[1] + A[i, 2] * ra[2] - f[i]
+                 for i in range(3))  # fmt: skip
+
+
+def cross_components(a, b):
+    """a x b for vectors given as 3 components (arrays of any matching shape, or scalars)."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
 def actuator_frames(params: Params, r_I: V3, A: Float[Array, "3 3"]) -> ActuatorFrames:
     """Actuator axes and the rows of the table->actuator velocity map (eqs 5-14, 82-88).
 
     TI (eq 10, corrected) has columns x_s = r_s/l_p (floor -> table), y_s horizontal and
-    z_s "up"; T_i = TI_i^T A.
+    z_s "up"; T_i = TI_i^T A, so row k of T_i is A^T (axis k).
     """
-    r_a = params.geometry.r_a
-    r_s = leg_vectors(params.geometry, r_I, A)
-    rx, ry, rz = r_s[:, 0], r_s[:, 1], r_s[:, 2]
+    g = params.geometry
+    rx, ry, rz = _leg_components(g, r_I, A)
     rho = jnp.sqrt(ry**2 + rz**2)
     l_p = jnp.sqrt(rx**2 + ry**2 + rz**2)
     # sin(theta_A) = -r_sx/l_p, cos(theta_A) = rho/l_p, sin(beta_A) = r_sy/rho, cos = r_sz/rho
-    zero = jnp.zeros_like(rx)
-    x_s = jnp.stack([rx / l_p, ry / l_p, rz / l_p], axis=-1)
-    y_s = jnp.stack([zero, rz / rho, -ry / rho], axis=-1)
-    z_s = jnp.stack([-rho / l_p, rx * ry / (l_p * rho), rx * rz / (l_p * rho)], axis=-1)
-    TI_T = jnp.stack([x_s, y_s, z_s], axis=1)  # (6, 3 axes, 3 inertial comps) = TI^T
-    T = matmul(TI_T, A)  # (6, 3, 3): T_i = TI_i^T A
-    T1, T2, T3 = T[:, 0], T[:, 1], T[:, 2]
-    J = jnp.concatenate([T1, cross(r_a, T1)], axis=-1)
-    Gy = jnp.concatenate([T2, cross(r_a, T2)], axis=-1)
-    Gz = jnp.concatenate([T3, cross(r_a, T3)], axis=-1)
-    return ActuatorFrames(r_s, l_p, T, J, Gy, Gz)
+    inv_l, inv_rho = 1.0 / l_p, 1.0 / rho
+    axes = (
+        (rx * inv_l, ry * inv_l, rz * inv_l),  # x_s
+        (None, rz * inv_rho, -ry * inv_rho),  # y_s (horizontal)
+        (-rho * inv_l, rx * ry * inv_l * inv_rho, rx * rz * inv_l * inv_rho),  # z_s (up)
+    )
+    ra = (g.r_a[:, 0], g.r_a[:, 1], g.r_a[:, 2])
+    rows = []
+    for ax in axes:  # T_ik = sum_m ax_m A[m, k]
+        rows.append(tuple(sum(ax[m] * A[m, k] for m in range(3) if ax[m] is not None)
+                          for k in range(3)))  # fmt: skip
+    G = [jnp.stack(row + cross_components(ra, row), axis=-1) for row in rows]
+    T = jnp.stack([jnp.stack(row, axis=-1) for row in rows], axis=1)
+    r_s = jnp.stack([rx, ry, rz], axis=-1)
+    return ActuatorFrames(r_s, l_p, T, G[0], G[1], G[2])
 
 
 def actuator_lengths(params: Params, pose: Float[Array, "*b 6"]) -> Float[Array, "*b 6"]:
@@ -139,16 +158,18 @@ def leg_commands(
     and second time derivatives.  rdot_s = rdot_Ic + A_c (omega_c x r_a) (eq 17 corrected),
     rddot_s = rddot_Ic + A_c (omegadot_c x r_a + omega_c x (omega_c x r_a)).
     """
-    r_a = params.geometry.r_a
+    g = params.geometry
     E, Ed, Edd = pose[3:], rate[3:], acc[3:]
     A_c = rotation_matrix(E)
     w = body_rates(E, Ed)
     wd = body_accelerations(E, Ed, Edd)
-    r_s = leg_vectors(params.geometry, pose[:3], A_c)
-    w_x_r = cross(w, r_a)
-    rdot_s = rate[:3] + matvec(A_c, w_x_r)
-    rddot_s = acc[:3] + matvec(A_c, cross(wd, r_a) + cross(w, w_x_r))
-    l_c = jnp.sqrt(jnp.sum(r_s**2, axis=-1))
-    ldot_c = jnp.sum(r_s * rdot_s, axis=-1) / l_c
-    lddot_c = (jnp.sum(rdot_s**2, axis=-1) + jnp.sum(r_s * rddot_s, axis=-1) - ldot_c**2) / l_c
-    return l_c, ldot_c, lddot_c
+    ra = (g.r_a[:, 0], g.r_a[:, 1], g.r_a[:, 2])
+    r_s = _leg_components(g, pose[:3], A_c)
+    w_x_r = cross_components(w, ra)
+    a_rel = tuple(p + q for p, q in zip(cross_components(wd, ra), cross_components(w, w_x_r), strict=True))
+    rdot_s = tuple(rate[i] + sum(A_c[i, k] * w_x_r[k] for k in range(3)) for i in range(3))
+    rddot_s = tuple(acc[i] + sum(A_c[i, k] * a_rel[k] for k in range(3)) for i in range(3))
+    l_c = jnp.sqrt(sum(x * x for x in r_s))
+    ldot_c = sum(x * v for x, v in zip(r_s, rdot_s, strict=True)) / l_c
+    num = sum(v * v for v in rdot_s) + sum(x * a for x, a in zip(r_s, rddot_s, strict=True))
+    return l_c, ldot_c, (num - ldot_c**2) / l_c

@@ -17,14 +17,14 @@ def matvec(M: Float[Array, "... m n"], v: Float[Array, "... n"]) -> Float[Array,
     return jnp.sum(M * v[..., None, :], axis=-1)
 
 
-def vecmat(v: Float[Array, "... m"], M: Float[Array, "... m n"]) -> Float[Array, "... n"]:
-    """v @ M (= M^T v)."""
-    return jnp.sum(v[..., :, None] * M, axis=-2)
+def rows_dot(G: Float[Array, "i m"], x) -> Float[Array, " i"]:
+    """G @ x for one row per actuator, as a sum of columns (`x`: array or scalars)."""
+    return sum(G[:, j] * x[j] for j in range(G.shape[1]))
 
 
-def matmul(A: Float[Array, "... m k"], B: Float[Array, "... k n"]) -> Float[Array, "... m n"]:
-    """A @ B."""
-    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
+def rows_weighted_sum(w: Float[Array, " i"], G: Float[Array, "i m"]) -> Float[Array, " m"]:
+    """G^T w = sum_i w_i G_i, one reduction over the actuators per column."""
+    return jnp.stack([jnp.sum(w * G[:, j]) for j in range(G.shape[1])])
 
 
 def gram(w: Float[Array, " i"], G: Float[Array, "i n"]) -> Float[Array, "n n"]:
@@ -32,22 +32,23 @@ def gram(w: Float[Array, " i"], G: Float[Array, "i n"]) -> Float[Array, "n n"]:
     return jnp.sum(w[:, None, None] * G[:, :, None] * G[:, None, :], axis=0)
 
 
-def cho_solve_spd(S: Float[Array, "n n"], b: Float[Array, " n"]) -> Float[Array, " n"]:
+def cho_solve_spd(S, b: Float[Array, " n"]) -> Float[Array, " n"]:
     """Solve S x = b for a small symmetric positive-definite S (unrolled Cholesky).
 
-    Only the lower triangle of S is read.  The loops run at trace time over the (static)
-    size, so the result is straight-line elementwise code.
+    `S` is an (n, n) array or nested lists of scalars; only its lower triangle (S[i][j],
+    j <= i) is read.  The loops run at trace time over the (static) size, so the result is
+    straight-line elementwise code.
     """
-    n = S.shape[-1]
+    n = b.shape[-1]
     L = [[None] * n for _ in range(n)]
     for j in range(n):
-        acc = S[j, j]
+        acc = S[j][j]
         for k in range(j):
             acc = acc - L[j][k] * L[j][k]
         L[j][j] = jnp.sqrt(acc)
         inv = 1.0 / L[j][j]
         for i in range(j + 1, n):
-            acc = S[i, j]
+            acc = S[i][j]
             for k in range(j):
                 acc = acc - L[i][k] * L[j][k]
             L[i][j] = acc * inv

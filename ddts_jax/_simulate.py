@@ -16,7 +16,7 @@ from ._commands import AbstractCommand
 from ._equilibrium import initial_state
 from ._errors import SimulationError
 from ._kinematics import actuator_frames, leg_commands, leg_vectors, rotation_matrix
-from ._linalg import matvec
+from ._linalg import rows_dot
 from ._params import Params
 from ._state import State
 from ._vector_field import vector_field
@@ -91,7 +91,7 @@ def sample_times(t0: float, t1: float, rate: float) -> np.ndarray:
 def _outputs(params: Params, command: AbstractCommand, t, y: State):
     A = rotation_matrix(y.euler)
     frames = actuator_frames(params, y.r_I, A)
-    ldot_p = matvec(frames.J, jnp.concatenate([y.v_T, y.omega]))
+    ldot_p = rows_dot(frames.J, jnp.concatenate([y.v_T, y.omega]))
     pose_c, rate_c, acc_c = command.trajectory(t)
     l_c = leg_commands(params, pose_c, rate_c, acc_c)[0]
     return frames.l_p, ldot_p, pose_c, l_c

@@ -15,11 +15,11 @@ from jaxtyping import Array, Float
 from ._actuator import piston_force, pressure_rates
 from ._commands import AbstractCommand
 from ._dynamics import accelerations, bending_forces, table_forces
-from ._linalg import matvec, vecmat
+from ._linalg import matvec, rows_dot
 from ._kinematics import (
     ActuatorFrames,
+    cross_components,
     actuator_frames,
-    cross,
     euler_rates,
     leg_commands,
     rotation_matrix,
@@ -46,11 +46,15 @@ def leg_accelerations(
     lddot_p = (|v + w x r_a|^2 + r_s . a_a - ldot_p^2) / l_p.
     """
     vdot, wdot = udot6[:3], udot6[3:]
-    w_x_r = cross(omega, r_a)
-    rdot_a = v_T + w_x_r
-    a_a = vdot + cross(omega, v_T) + cross(wdot, r_a) + cross(omega, w_x_r)
-    r_s_T = vecmat(frames.r_s, A)  # leg vectors in table axes (A^T r_s)
-    num = jnp.sum(rdot_a**2, axis=-1) + jnp.sum(r_s_T * a_a, axis=-1) - ldot_p**2
+    ra = (r_a[:, 0], r_a[:, 1], r_a[:, 2])
+    w_x_r = cross_components(omega, ra)
+    rdot_a = tuple(v_T[k] + w_x_r[k] for k in range(3))
+    w_x_v = cross_components(omega, v_T)
+    wd_x_r, w_x_wxr = cross_components(wdot, ra), cross_components(omega, w_x_r)
+    a_a = tuple(vdot[k] + w_x_v[k] + wd_x_r[k] + w_x_wxr[k] for k in range(3))
+    r_s = frames.r_s
+    r_s_T = tuple(sum(r_s[:, m] * A[m, k] for m in range(3)) for k in range(3))  # A^T r_s
+    num = sum(rdot_a[k] ** 2 + r_s_T[k] * a_a[k] for k in range(3)) - ldot_p**2
     return num / frames.l_p
 
 
@@ -74,7 +78,7 @@ def evaluate(t, y: State, params: Params, command: AbstractCommand) -> tuple[Sta
     A = rotation_matrix(y.euler)
     frames = actuator_frames(params, y.r_I, A)
     u6 = jnp.concatenate([y.v_T, y.omega])
-    ldot_p = matvec(frames.J, u6)  # eqs 111-112
+    ldot_p = rows_dot(frames.J, u6)  # eqs 111-112
 
     pose_c, rate_c, acc_c = command.trajectory(t)
     l_c, ldot_c, lddot_c = leg_commands(params, pose_c, rate_c, acc_c)
