@@ -243,6 +243,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "ddts_jax.analysis._cli_freqresp",
     "ddts_jax.analysis._cli_workspace",
     "ddts_jax.sweep._cli",
+    "ddts_jax.identify._cli",
 )
 
 

@@ -1,0 +1,24 @@
+"""Parameter identification from recorded test logs (`ddts identify`).
+
+Read a log (`load_log`: CSV, Parquet, HDF5, MATLAB, and with the `logs` extra ASAM MDF4 and
+NI TDMS), resample it onto a uniform grid with missing samples masked, and fit chosen
+parameters so that the simulation reproduces the measured channels (`identify`:
+Levenberg-Marquardt with forward-mode Jacobians through the solve, or Adam), with standard
+errors, 95 % intervals and correlations from the Gauss-Newton covariance.  See
+docs/identify.md.
+"""
+
+from ._fit import IdentifyResult as IdentifyResult, identify as identify
+from ._logs import (
+    CHANNEL_GROUPS as CHANNEL_GROUPS,
+    Log as Log,
+    estimate_sigma as estimate_sigma,
+    load_log as load_log,
+    parse_channel_map as parse_channel_map,
+)
+from ._loss import (
+    Problem as Problem,
+    build_problem as build_problem,
+    residuals_and_jacobian as residuals_and_jacobian,
+    residuals_plain as residuals_plain,
+)

@@ -1,0 +1,224 @@
+"""`ddts identify`: fit facility parameters to recorded test logs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from ..cli import (
+    EXIT_FAILED,
+    EXIT_OK,
+    BadInput,
+    Subcommand,
+    check_output_path,
+    positive_float,
+)
+
+_EPILOG = """\
+logs (--log, repeatable: several tests of one facility are fitted jointly):
+  .csv .parquet .h5/.hdf5   the layout of 'ddts simulate --out' (any subset of its columns)
+  .mat                      MATLAB v5, one vector variable per channel
+  .mf4/.mdf, .tdms          ASAM MDF4 / NI TDMS (pip install 'ddts-jax[logs]')
+  channels: t (s) and any of x_I y_I z_I theta psi phi, l_p_1..6, ldot_p_1..6, p1_1..6,
+  p2_1..6, dp_1..6 (SI units: m, rad, m/s, Pa); the command as cmd_x_I ... cmd_phi
+  (replayed through a C2 spline) or a command file with --command; other columns are
+  ignored; rename channels with --map NAME_IN_FILE=ddts_name.
+  The log is resampled onto a uniform grid at its median rate; samples that are NaN, or
+  inside gaps longer than --max-gap, get weight 0 in the loss.
+
+fit (--fit KEY[,KEY]): dotted scalar keys of the parameter file, e.g.
+  hydraulics.beta_e,hydraulics.K_c,friction.B_p,friction.F_f,servo.K_g,table.m_T
+  Positive keys are fitted in log space; --bounds KEY=LO:HI keeps a key inside (LO, HI).
+  Loss: sum over channels of ((simulated - measured) / sigma)^2, sigma per channel
+  estimated from the data's second differences or given with --sigma l_p=1e-5,dp=5e3.
+  Each simulation starts from the closed-loop equilibrium of the command at the log's
+  first time stamp.
+
+outputs:
+  --out FILE.toml      the complete parameter file with the fitted values
+  --report FILE.json   per key: initial, estimate, std_error, ci95_low, ci95_high;
+                       correlation, rms_residual per channel before/after, iterations,
+                       converged, wall_s, warnings
+  --plot FILE.png      measured against simulated (initial and fitted), loss history
+  a progress line per iteration on stderr; a summary on stdout
+
+exit status:
+  0  fitted (a warning says when not converged or poorly identified)
+  1  the simulation failed at the initial parameters
+  2  bad input: arguments, parameter/command file, or a bad log (no t, time not
+     increasing, missing channel, no command information, all-NaN channel, wrong units)
+"""
+
+
+def _add_arguments(parser: argparse.ArgumentParser) -> None:
+    a = parser.add_argument
+    a("--log", metavar="FILE", type=Path, action="append", required=True,
+      help="recorded test log (repeat for a joint fit of several logs)")
+    a("--params", metavar="INIT.toml", type=Path, default=None,
+      help="initial facility parameter file; default the embedded reference facility")
+    a("--command", metavar="FILE", type=Path, action="append", default=None,
+      help="command file (TOML) replacing the logs' cmd_* columns: once for all logs, or "
+           "once per --log in order")
+    a("--fit", metavar="KEY[,KEY]", required=True, help="parameter keys to fit")
+    a("--channels", metavar="CH[,CH]", default=None,
+      help="channel groups or columns to fit (l_p, ldot_p, p1, p2, dp, pose, or e.g. dp_3); "
+           "default those of l_p, dp, pose in the log")
+    a("--sigma", metavar="CH=VALUE[,...]", default=None,
+      help="noise level per channel group or column (SI units); default estimated")
+    a("--bounds", metavar="KEY=LO:HI", action="append", default=None,
+      help="keep a fitted key inside (LO, HI) (repeatable)")
+    a("--map", metavar="OLD=NEW", action="append", default=None,
+      help="rename log channels, e.g. --map time=t,LVDT1=l_p_1 (repeatable)")
+    a("--optimizer", choices=("lm", "adam"), default="lm",
+      help="lm: Levenberg-Marquardt (optimistix, default); adam: optax Adam")
+    a("--max-iter", metavar="N", type=int, default=50, help="iteration budget (default 50)")
+    a("--starts", metavar="N", type=int, default=1,
+      help="initial guesses solved together (vmap); default 1")
+    a("--learning-rate", metavar="LR", type=positive_float("1/step"), default=0.02,
+      help="adam: initial step in log space (default 0.02, cosine schedule)")
+    a("--skip", metavar="SECONDS", type=float, default=0.0,
+      help="leave the first SECONDS of each log out of the loss")
+    a("--rate", metavar="HZ", type=positive_float("Hz"), default=None,
+      help="grid rate; default the median sample rate of each log")
+    a("--max-gap", metavar="SECONDS", type=positive_float("seconds"), default=None,
+      help="longest gap bridged by interpolation; default 1.5 sample periods")
+    a("--out", metavar="FILE.toml", type=Path, default=None, help="write the fitted parameters")
+    a("--report", metavar="FILE.json", type=Path, default=None, help="write the JSON report")
+    a("--plot", metavar="FILE.png", type=Path, default=None, help="save the fit figure")  # fmt: skip
+
+
+def _pairs(text: str | None, what: str) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for part in (text or "").split(","):
+        if not part.strip():
+            continue
+        k, sep, v = part.partition("=")
+        if not sep or not k.strip() or not v.strip():
+            raise BadInput(f"{what} {part!r}: expected NAME=VALUE")
+        out[k.strip()] = v.strip()
+    return out
+
+
+def _float(text: str, what: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise BadInput(f"{what}: expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise BadInput(f"{what}: must be finite, got {text!r}")
+    return value
+
+
+def _run(args: argparse.Namespace) -> int:
+    from .. import load_command, load_params, save_params
+    from ..io import atomic_write_bytes
+    from ._fit import identify
+    from ._logs import load_log, parse_channel_map
+
+    for path, what, suffixes in ((args.out, "parameter file", (".toml",)),
+                                 (args.report, "report file", (".json",)),
+                                 (args.plot, "plot file", (".png",))):  # fmt: skip
+        if path is not None:
+            check_output_path(path, what, suffixes)
+    if args.max_iter < 1:
+        raise BadInput(f"--max-iter {args.max_iter}: must be at least 1")
+    if args.starts < 1:
+        raise BadInput(f"--starts {args.starts}: must be at least 1")
+    keys = [k.strip() for k in args.fit.split(",") if k.strip()]
+    channels = [c.strip() for c in args.channels.split(",") if c.strip()] if args.channels else None
+    sigma = {k: _float(v, f"--sigma {k}") for k, v in _pairs(args.sigma, "--sigma").items()}
+    bounds = {}
+    for item in args.bounds or ():
+        key, sep, rng = item.partition("=")
+        lo, sep2, hi = rng.partition(":")
+        if not sep or not sep2:
+            raise BadInput(f"--bounds {item!r}: expected KEY=LO:HI")
+        bounds[key.strip()] = (_float(lo, f"--bounds {key}"), _float(hi, f"--bounds {key}"))
+    mapping = parse_channel_map(args.map)
+
+    params = load_params(args.params)
+    commands = [None] * len(args.log)
+    if args.command:
+        if len(args.command) not in (1, len(args.log)):
+            raise BadInput(f"--command given {len(args.command)} times for {len(args.log)} "
+                           "logs: give it once, or once per --log")  # fmt: skip
+        loaded = [load_command(c) for c in args.command]
+        commands = loaded * len(args.log) if len(loaded) == 1 else loaded
+    logs = [
+        load_log(path, channel_map=mapping, rate=args.rate, max_gap=args.max_gap,
+                 need_command=commands[i] is None, channels=channels)
+        for i, path in enumerate(args.log)
+    ]  # fmt: skip
+
+    def progress(it: int, loss: float, text: str) -> None:
+        print(f"ddts identify: iteration {it}: loss {loss:.6e}, {text}", file=sys.stderr,
+              flush=True)  # fmt: skip
+
+    result = identify(
+        logs, params, keys, channels=channels, sigma=sigma or None, bounds=bounds or None,
+        commands=commands, optimizer=args.optimizer, max_iter=args.max_iter,
+        starts=args.starts, learning_rate=args.learning_rate, skip=args.skip,
+        progress=progress,
+    )  # fmt: skip
+    if not math.isfinite(result.loss_history[0]):
+        print("ddts: simulation failed at the initial parameters (non-finite loss)",
+              file=sys.stderr)  # fmt: skip
+        return EXIT_FAILED
+
+    png = None
+    if args.plot is not None:
+        from ..plots import figure_png_bytes
+        from ._loss import build_problem
+        from ._plot import plot_fit
+
+        problem, _ = build_problem(logs, params, keys, channels=channels, sigma=sigma or None,
+                                   bounds=bounds or None, commands=commands,
+                                   skip=args.skip)  # fmt: skip
+        png = figure_png_bytes(plot_fit(problem, result, title=f"ddts identify: {args.log[0]}"))
+
+    written = []
+    try:
+        if args.out is not None:
+            save_params(result.params, args.out)
+            written.append(args.out)
+        if args.report is not None:
+            text = json.dumps(result.report(), indent=2, allow_nan=True) + "\n"
+            atomic_write_bytes(args.report, text.encode())
+            written.append(args.report)
+        if png is not None:
+            atomic_write_bytes(args.plot, png)
+            written.append(args.plot)
+    except OSError as err:
+        for path in written:
+            path.unlink(missing_ok=True)
+        raise BadInput(f"cannot write output: {err.strerror or err}") from None
+
+    state = "converged" if result.converged else "NOT converged"
+    print(f"ddts identify: {state} after {result.iterations} iterations, "
+          f"{result.wall_s:.1f} s")  # fmt: skip
+    for i, key in enumerate(result.keys):
+        print(f"  {key} = {result.estimate[i]:.6g} +- {result.std_error[i]:.3g} "
+              f"(95%: {result.ci95_low[i]:.6g} .. {result.ci95_high[i]:.6g}; "
+              f"initial {result.initial[i]:.6g})")  # fmt: skip
+    for group, after in result.rms_after.items():
+        print(f"  rms residual {group}: {result.rms_before[group]:.4g} -> {after:.4g}")
+    for w in result.warnings:
+        print(f"ddts identify: warning: {w}", file=sys.stderr)
+    for path in written:
+        print(f"ddts: wrote {path}")
+    return EXIT_OK
+
+
+SUBCOMMAND = Subcommand(
+    name="identify",
+    help="fit facility parameters to recorded test logs (error bars, plot)",
+    description="Fit chosen facility parameters so that the simulation reproduces recorded\n"
+    "test logs: weighted least squares with Levenberg-Marquardt (Jacobians by forward-mode\n"
+    "autodiff through the solve) or Adam, with standard errors and 95% intervals.",
+    epilog=_EPILOG,
+    add_arguments=_add_arguments,
+    run=_run,
+)
