@@ -68,10 +68,9 @@ class Solution(eqx.Module):
     def reason(self) -> str:
         """Human-readable status of a single (unbatched) solution."""
         code = int(self.status)
-        text = STATUS_TEXT[code]
-        if code == STATUS_SOLVER:
-            text += f" ({self.result.error_message() if hasattr(self.result, 'error_message') else self.result})"
-        return text
+        if code == STATUS_SOLVER:  # diffrax's own explanation, e.g. max_steps reached
+            return f"{STATUS_TEXT[code]}: {diffrax.RESULTS[self.result]}"
+        return STATUS_TEXT[code]
 
 
 def default_solver() -> diffrax.AbstractSolver:
@@ -116,7 +115,6 @@ def _solve(
     rtol: float,
     atol: float,
     max_steps: int | None,
-    throw: bool,
     adjoint: diffrax.AbstractAdjoint,
     progress: bool,
     dt0: float | None,
@@ -154,7 +152,7 @@ def _solve(
             (stroke, nonfinite), root_finder=optx.Newton(rtol=1e-10, atol=1e-10)
         ),
         max_steps=max_steps,
-        throw=throw,
+        throw=False,  # failures are data (status); `simulate` raises if asked
         progress_meter=diffrax.TqdmProgressMeter() if progress else diffrax.NoProgressMeter(),
     )
     # The second SubSaveAt holds the time the solve actually reached (the event time when
@@ -217,9 +215,10 @@ def simulate(
       magnitude; default `atol = rtol`.
     - `solver`: a diffrax solver; default `Tsit5` (chosen by measurement, docs/model.md).
     - `max_steps`: step budget (a tight one bounds the cost of a failing batch member).
-    - `throw`: raise on failure.  Outside `jit`/`vmap` this raises `SimulationError` with the
-      reason and time; under transformations diffrax's own runtime error is raised for
-      solver failures.  Pass `throw=False` for batches and inspect `Solution.status`.
+    - `throw`: raise on failure (solver failure, non-finite state, stroke limit).  Outside
+      `jit`/`vmap` this raises `SimulationError` with the reason and the time; under a
+      transformation (the status is traced) an `equinox` runtime error is raised when any
+      member failed.  Pass `throw=False` for batches and inspect `Solution.status`.
     - `adjoint`: diffrax adjoint; default `RecursiveCheckpointAdjoint` (reverse mode, for
       `jax.grad`); use `diffrax.ForwardMode()` for `jax.jacfwd`.
     - `progress`: show a tqdm progress bar.
@@ -243,12 +242,17 @@ def simulate(
         float(rtol),
         float(rtol if atol is None else atol),
         max_steps,
-        bool(throw),
         diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
         bool(progress),
         dt0,
     )
-    if throw and not isinstance(sol.status, jax.core.Tracer) and np.ndim(sol.status) == 0:
-        if int(sol.status) != STATUS_OK:
-            raise SimulationError(sol.reason(), float(sol.t_end))
+    if not throw:
+        return sol
+    if isinstance(sol.status, jax.core.Tracer) or np.ndim(sol.status) != 0:
+        failed = jnp.any(sol.status != STATUS_OK)
+        return eqx.error_if(sol, failed, "ddts_jax.simulate: simulation failed (solver failure, "
+                            "non-finite state or stroke limit); pass throw=False and read "
+                            "Solution.status / Solution.t_end")  # fmt: skip
+    if int(sol.status) != STATUS_OK:
+        raise SimulationError(sol.reason(), float(sol.t_end))
     return sol

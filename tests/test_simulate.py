@@ -357,3 +357,15 @@ def test_solution_channels(params, command, short_run):
     assert np.abs(fd - ldot).max() < 1e-3 * np.abs(ldot).max()
     # the table tracks the command (mm level)
     assert np.abs(np.asarray(sol.l_p - sol.l_c)).max() < 5e-3
+
+
+def test_solver_failure_reported_and_raised(params, command):
+    """A step budget too small for the horizon: status 1 with diffrax's reason, and
+    `SimulationError` (not an internal runtime error) when throw=True."""
+    sol = ddts_jax.simulate(params, command, 0.5, max_steps=20, throw=False)
+    assert int(sol.status) == 1
+    assert "maximum number of solver steps" in sol.reason()
+    assert 0.0 < float(sol.t_end) < 0.5
+    assert np.all(np.isnan(np.asarray(sol.l_p)[~np.asarray(sol.valid)]))
+    with pytest.raises(ddts_jax.SimulationError, match="solver failure.*at t = "):
+        ddts_jax.simulate(params, command, 0.5, max_steps=20)
