@@ -1,0 +1,276 @@
+"""Analysis: linearisation, modes, frequency response, workspace (ddts_jax.analysis).
+
+Each result is checked against something computed another way: the Jacobian against finite
+differences, the DC gain against the implicit derivative of the equilibrium, the proper state
+space against the transfer function with input derivatives (and scipy.signal), the open-loop
+table modes against the undamped problem eig(K_h, M) of Merritt's oil-column stiffness, both
+against the independent implementation's numbers (model-notes section 5), and the linear
+frequency response against nonlinear sine dwells (one vmapped simulate).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ddts_jax
+from ddts_jax._params import ModelOptions
+from ddts_jax._state import State
+from ddts_jax.analysis import (
+    BODE_AXES,
+    bandwidth,
+    frequency_response,
+    frozen_states,
+    linearize,
+    modes,
+    oil_column_modes,
+    open_loop,
+    table_modes,
+    workspace,
+)
+from ddts_jax.analysis._freqresp import Bode, fit_sinusoid
+from ddts_jax.analysis._linearize import HeldCommand
+
+#: model-notes section 5 (independent implementation)
+OPEN_LOOP_HZ = np.array([8.00, 8.00, 13.95, 22.14, 23.56, 23.86])
+CLOSED_LOOP_HZ = np.array([9.2, 9.2, 14.8, 23.6, 25.0, 25.4])
+
+
+@pytest.fixture(scope="module")
+def lin(params, command):
+    return linearize(params, command)
+
+
+@pytest.fixture(scope="module")
+def rows(lin):
+    return modes(lin)
+
+
+def test_equilibrium_is_a_rest_point_and_jacobian_matches_finite_differences(params, lin):
+    """jacfwd against central differences of the flat field, each state perturbed by 1e-6
+    of its typical magnitude (columns of all 15 groups)."""
+    cmd = ddts_jax.StaticCommand(x0=jnp.asarray(lin.pose_c), external=ddts_jax.ExternalLoad.none())
+
+    @jax.jit
+    def f(x):
+        return ddts_jax.vector_field(0.0, State.from_flat(x), (params, cmd)).to_flat()
+
+    x0 = jnp.asarray(lin.x_eq)
+    scale = np.asarray(State.typical_scale().to_flat())
+    f0 = np.asarray(f(x0))
+    assert np.all(np.abs(f0) <= 1e-7 * scale * 1e3)  # rest point (relative to magnitudes)
+    cols = [0, 3, 7, 10, 13, 26, 37, 44, 50, 55, 62, 68, 74, 80, 86]
+    keep_idx = np.flatnonzero(lin.keep)
+    for c in cols:
+        h = 1e-6 * scale[c]
+        e = np.zeros(90)
+        e[c] = h
+        fd = (np.asarray(f(x0 + e)) - np.asarray(f(x0 - e))) / (2 * h)
+        col = lin.A[:, int(np.flatnonzero(keep_idx == c)[0])]
+        ref = fd[lin.keep]
+        err = np.abs(col - ref) / (np.abs(ref) + 1e-6 * np.abs(ref).max())
+        assert err.max() < 1e-4, (c, err.max())
+
+
+def test_input_jacobians_and_dc_gain(params, lin):
+    """B0, B1, B2 against finite differences in the command's pose, rate and acceleration;
+    the DC gain -C A^-1 B0 against the implicit derivative of the equilibrium pose in the
+    commanded pose (jacfwd through the Newton solve of `initial_state`)."""
+    x0 = jnp.asarray(lin.x_eq)
+    zero = np.zeros(6)
+
+    @jax.jit
+    def fj(pose, rate, acc):
+        cmd = HeldCommand(x0=pose, rate=rate, acc=acc, external=ddts_jax.ExternalLoad.none())
+        return ddts_jax.vector_field(0.0, State.from_flat(x0), (params, cmd)).to_flat()
+
+    def f(*args):
+        return np.asarray(fj(*(jnp.asarray(a) for a in args)))
+
+    for which, B, h in ((0, lin.B0, 1e-6), (1, lin.B1, 1e-5), (2, lin.B2, 1e-4)):
+        for k in (0, 1, 4):
+            args_p = [np.array(lin.pose_c), zero.copy(), zero.copy()]
+            args_m = [np.array(lin.pose_c), zero.copy(), zero.copy()]
+            args_p[which][k] += h
+            args_m[which][k] -= h
+            fd = ((f(*args_p) - f(*args_m)) / (2 * h))[lin.keep]
+            np.testing.assert_allclose(B[:, k], fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+    assert np.abs(lin.B1).max() > 0 and np.abs(lin.B2).max() > 0  # rate and acc enter (eq 22)
+
+    G0 = -lin.C @ np.linalg.solve(lin.A, lin.B0)
+
+    def eq_pose(pose_c):
+        cmd = ddts_jax.StaticCommand(x0=pose_c, external=ddts_jax.ExternalLoad.none())
+        return ddts_jax.initial_state(params, cmd).pose
+
+    dpose = np.asarray(jax.jacfwd(eq_pose)(jnp.asarray(lin.pose_c)))
+    np.testing.assert_allclose(G0, dpose, atol=1e-8)
+    np.testing.assert_allclose(np.diag(G0), 1.0, atol=1e-2)  # the table follows the command
+
+
+def test_proper_state_space_equals_transfer_with_input_derivatives(lin):
+    from scipy.signal import freqresp
+
+    A, B, C, D = lin.ss()
+    f = np.array([0.3, 3.0, 20.0, 70.0])
+    G = lin.transfer(f)
+    n = A.shape[0]
+    for i, fi in enumerate(f):
+        s = 2j * np.pi * fi
+        G2 = C @ np.linalg.solve(s * np.eye(n) - A, B) + D
+        np.testing.assert_allclose(G2, G[i], rtol=1e-8, atol=1e-10)
+    sys_ = lin.to_scipy()
+    for k in (0, 3):  # scipy's freqresp of the SISO channel (input k -> output k)
+        from scipy.signal import StateSpace
+
+        siso = StateSpace(sys_.A, sys_.B[:, [k]], sys_.C[[k]], sys_.D[[k]][:, [k]])
+        # scipy goes through a polynomial transfer function (ill-conditioned for 90 states):
+        # up to 20 Hz it agrees to 1e-5
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            _, H = freqresp(siso, w=2 * np.pi * f[:3])
+        np.testing.assert_allclose(H, G[:3, k, k], rtol=1e-5)
+
+
+def test_mode_table_is_complete_and_consistent(lin, rows):
+    n_osc = sum(m.imag > 0 for m in rows)
+    n_real = sum(m.imag == 0 for m in rows)
+    assert 2 * n_osc + n_real == lin.A.shape[0] == 90
+    f = [m.frequency_hz for m in rows]
+    assert f == sorted(f)
+    for m in rows:
+        assert abs(m.ke_translation + m.ke_rotation + m.ke_bending - 1) < 1e-9
+        assert np.isclose(m.frequency_hz, np.hypot(m.real, m.imag) / (2 * np.pi))
+        assert m.real < 0  # the closed loop is stable
+        assert m.axis in BODE_AXES
+    # 12 bending modes near the bending frequency of l_p = 2.8 m (model-notes: 47.8 Hz)
+    bend = [m for m in rows if m.ke_bending > 0.9]
+    assert len(bend) == 12
+    assert all(abs(m.frequency_hz - 47.8) < 1.5 for m in bend)
+
+
+def test_closed_loop_table_modes_match_reference(params, lin, rows):
+    f_ol, _ = oil_column_modes(params, lin.x_eq[:6])
+    tm = table_modes(rows, f_ol)
+    got = np.array([m.frequency_hz for m in tm])
+    np.testing.assert_allclose(got, CLOSED_LOOP_HZ, rtol=0.01)
+    assert [m.axis for m in tm][2:] == ["phi", "x_I", "theta", "psi"]
+    assert {m.axis for m in tm[:2]} == {"y_I", "z_I"}
+    z = np.array([m.damping_ratio for m in tm])
+    assert np.all((0.25 <= z) & (z <= 0.62))  # model-notes: zeta 0.25-0.61
+
+
+def test_open_loop_modes_match_oil_column_problem(params, command, lin):
+    """Loop opened, valve blocked, no leakage, no friction band, rigid actuators: the table
+    modes of the 90-state Jacobian against eig(K_h, M66) (the difference: geometric stiffness
+    of the static leg forces and the viscous damping B_p), both against model-notes 5."""
+    f_km, _ = oil_column_modes(params, lin.x_eq[:6])
+    np.testing.assert_allclose(f_km, OPEN_LOOP_HZ, rtol=3e-3)
+    rigid = eqx.tree_at(lambda q: q.model, params, ModelOptions(bending=False))
+    x_eq = linearize(rigid, command).x_eq
+    ol = linearize(open_loop(rigid), command, friction_band=False, x_eq=x_eq)
+    tm = table_modes(modes(ol), f_km)
+    np.testing.assert_allclose([m.frequency_hz for m in tm], f_km, rtol=2e-3)
+    assert all(m.damping_ratio < 0.01 for m in tm)  # only B_p left
+    # with the friction band the same modes are much more damped
+    ol_band = linearize(open_loop(rigid), command, friction_band=True, x_eq=x_eq)
+    tm_band = table_modes(modes(ol_band), f_km)
+    assert all(mb.damping_ratio > 10 * m.damping_ratio for m, mb in zip(tm, tm_band))
+    # bending off: its 24 states are left out
+    assert ol.A.shape == (66, 66)
+
+
+def test_switched_off_branches_are_left_out(branches_off, command):
+    """The frozen states have zero rows and zero columns in the full Jacobian."""
+    mask = frozen_states(branches_off)
+    assert mask.sum() == 6 * 5  # x_s, xdot_s, e, Q0, Qdot0
+    lin = linearize(branches_off, command)
+    assert lin.A.shape == (60, 60)
+    assert not any(n.startswith(("x_s", "e_", "Q0", "Qdot0")) for n in lin.state_names)
+    assert all(m.real < 0 for m in modes(lin))
+
+
+def test_mat_export_and_control(lin, tmp_path):
+    from scipy.io import loadmat
+
+    path = tmp_path / "lin.mat"
+    lin.save_mat(path)
+    d = loadmat(path)
+    A, B, C, D = lin.ss()
+    for k, v in dict(A=A, B=B, C=C, D=D, B0=lin.B0).items():
+        np.testing.assert_array_equal(d[k], v)
+    names = [str(np.ravel(s)[0]) for s in np.ravel(d["state_names"])]
+    assert names[:6] == list(BODE_AXES) and len(names) == 90
+    control = pytest.importorskip("control")
+    sysc = lin.to_control()
+    assert isinstance(sysc, control.StateSpace)
+    G = lin.transfer([5.0])[0]
+    np.testing.assert_allclose(sysc(2j * np.pi * 5.0), G, rtol=1e-8, atol=1e-12)
+
+
+def test_bandwidth_of_known_transfer_functions():
+    f = np.geomspace(0.1, 100, 2001)
+    s = 2j * np.pi * f
+    wn, z = 2 * np.pi * 10.0, 0.7
+    H = wn**2 / (s**2 + 2 * z * wn * s + wn**2)
+    b = Bode("linear", "x_I", f, np.tile(H[:, None], (1, 6)))
+    f3, f90 = bandwidth(b)
+    # second order: phase -90 at wn; -3 dB where |H|^2 = 10^-0.3 (root of a quadratic in w^2:
+    # (1 - r)^2 + (2 z)^2 r = 10^0.3, r = (w/wn)^2)
+    a = 10**0.3
+    r = np.roots([1.0, 4 * z**2 - 2, 1 - a]).real.max()
+    exact = 10.0 * np.sqrt(r)
+    assert abs(f90 - 10.0) < 1e-3 and abs(f3 - exact) < 1e-3
+    b1 = Bode("linear", "x_I", f, np.tile((1 / (1 + s / (2 * np.pi * 5)))[:, None], (1, 6)))
+    f3, f90 = bandwidth(b1)
+    assert abs(f3 - 5.0 * np.sqrt(10**0.3 - 1)) < 1e-3 and np.isnan(f90)
+
+
+def test_fit_sinusoid_recovers_amplitude_and_phase():
+    t = np.linspace(2.0, 4.0, 801)
+    y = 0.3 * np.sin(2 * np.pi * 3 * t - 0.7) + 0.01 + 1e-3 * t
+    c = fit_sinusoid(t, y[:, None], 3.0)[0]
+    assert abs(abs(c) - 0.3) < 1e-10 and abs(np.angle(c) + 0.7) < 1e-10
+
+
+def test_dwell_matches_linear_response(params, command):
+    """Three frequencies around the heave resonance, one vmapped solve, 1 mm heave without
+    the friction band (with it the dwell is amplitude dependent): complex response within
+    2e-3 of the linear one (geometric nonlinearity ~ amplitude / leg length)."""
+    f = np.array([4.0, 16.0, 24.0])
+    lin = frequency_response(params, command, "x_I", 1e-3, f, friction_band=False)
+    dw = frequency_response(params, command, "x_I", 1e-3, f, method="dwell",
+                            friction_band=False, settle=0.5, periods=4)  # fmt: skip
+    np.testing.assert_allclose(dw.response[:, 0], lin.response[:, 0], atol=2e-3)
+    assert np.abs(lin.response[:, 0]).max() > 1.3  # the resonance (~23.6 Hz) is in there
+    assert np.all(np.abs(dw.response[:, 1:]) < 1e-3)  # heave barely couples into the rest
+
+
+def test_workspace_reachability_and_static_forces(params, command):
+    center = np.asarray(command.pose(0.0))
+    far = center + np.array([0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
+    tilt = center + np.array([0.1, 0.0, 0.2, 0.1, 0.0, -0.05])
+    ws = workspace(params, np.stack([center, far, tilt]))
+    assert ws.reachable.tolist() == [True, False, True]
+    np.testing.assert_allclose(ws.l_p, ddts_jax.actuator_lengths(params, ws.poses), rtol=1e-14)
+    lo, hi = float(params.actuator.l_0), float(params.actuator.l_0 + params.actuator.l_pm)
+    np.testing.assert_allclose(ws.margin, np.minimum(ws.l_p - lo, hi - ws.l_p).min(1))
+    # the leg forces hold the table: sum F_i (unit leg vector) = -m_T g along x_I, no moment
+    m_T, g = float(params.table.m_T), float(params.table.g)
+    r_a, floor = np.asarray(params.geometry.r_a), np.asarray(params.geometry.floor_joints)
+    from scipy.spatial.transform import Rotation
+
+    for pose, F in zip(ws.poses, ws.force):
+        A = Rotation.from_euler("YZX", pose[3:]).as_matrix()
+        top = pose[:3] + r_a @ A.T
+        e = (top - floor) / np.linalg.norm(top - floor, axis=1, keepdims=True)
+        np.testing.assert_allclose((F[:, None] * e).sum(0), [-m_T * g, 0, 0], atol=1e-6)
+        moment = np.cross(top - pose[:3], F[:, None] * e).sum(0)
+        np.testing.assert_allclose(moment, 0.0, atol=1e-6)
+    assert np.all(ws.force[0] > 0)  # F_p > 0 pushes: the legs hold the table up
+    np.testing.assert_allclose(ws.p2, -ws.p1)
