@@ -1,0 +1,243 @@
+"""One chunk of a sweep: C parameter sets in one `jax.vmap`ped, jitted `simulate`.
+
+The metrics are computed from the `Solution` channels inside the compiled function, so only
+a (C, n_metrics) array (and the optional, subsampled time histories) leaves it.  A member
+that fails (status != 0) gets NaN metrics and its status; the others are not affected (the
+solve is elementwise across members: their values are bit-for-bit those of a chunk without
+the failing member).  Each process keeps its compiled chunk functions in `_RUNNERS`, so a
+worker compiles once per sweep and reuses the function for every chunk.
+"""
+
+from __future__ import annotations
+
+import pickle
+import threading
+from typing import Any
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._errors import ParameterError
+from .._params import set_value, validate_params
+from .._simulate import STATUS_OK, STATUS_SOLVER, STATUS_TEXT, simulate
+from ._spec import BUILTIN_METRICS, SweepSpec
+
+#: status code (host side only) of a sample whose parameters are not physically valid.
+STATUS_INVALID = 10
+_MAX_STEPS_FLAG = 100  # added to STATUS_SOLVER when the step budget ran out
+
+
+def status_text(code: int, detail: str = "") -> str:
+    if code == STATUS_INVALID:
+        return f"invalid parameters: {detail}"
+    if code == STATUS_SOLVER + _MAX_STEPS_FLAG:
+        return f"{STATUS_TEXT[STATUS_SOLVER]} (max_steps reached)"
+    return STATUS_TEXT[int(code)]
+
+
+def _metrics(spec: SweepSpec, params, sol) -> dict[str, jax.Array]:
+    """The built-in metrics of one (unbatched) `Solution`."""
+    after = (sol.t >= spec.settle - 1e-12) & sol.valid
+    err = jnp.abs(sol.l_p - sol.l_c)
+    w = after[:, None]
+    n_after = jnp.maximum(jnp.sum(after), 1) * 6
+    out = {
+        "max_leg_error": jnp.max(jnp.where(w, err, 0.0)),
+        "rms_leg_error": jnp.sqrt(jnp.sum(jnp.where(w, err, 0.0) ** 2) / n_after),
+    }
+    pose_err = jnp.max(jnp.where(w, jnp.abs(sol.pose - sol.cmd_pose), 0.0), axis=0)
+    for j, name in enumerate(BUILTIN_METRICS[2:8]):
+        out[name] = pose_err[j]
+    v = sol.valid[:, None]
+    out["max_abs_dp"] = jnp.max(jnp.where(v, jnp.abs(sol.dp), 0.0))
+    act = params.actuator
+    margin = jnp.minimum(sol.l_p - act.l_0, act.l_0 + act.l_pm - sol.l_p)
+    out["min_stroke_margin"] = jnp.min(jnp.where(v, margin, jnp.inf))
+    q = sol.state.q_e  # (time, 6, 2)
+    bend2 = jnp.where(sol.valid[:, None], q[..., 0] ** 2 + q[..., 1] ** 2, 0.0)
+    out["max_bending"] = jnp.sqrt(jnp.max(bend2))
+    return out
+
+
+def _compile_key(spec: SweepSpec) -> tuple:
+    """What the compiled chunk function depends on (not the base values, n, seed or
+    distributions: those are arguments or host-side), so sweeps that differ only in
+    those share one compile."""
+    return (
+        spec.keys, float(spec.t1), float(spec.rate), float(spec.settle), float(spec.rtol),
+        int(spec.max_steps), spec.chunk, spec.gradient_names(), spec.history_stride,
+        spec.history_channels, tuple((name, id(f)) for name, f in spec.metrics.items()),
+    )  # fmt: skip
+
+
+_COMPILED: dict[tuple, Any] = {}
+
+
+def _chunk_function(spec: SweepSpec):
+    """The jitted, vmapped function (params, command, values (C, d)) -> results."""
+    ck = _compile_key(spec)
+    fn = _COMPILED.get(ck)
+    if fn is not None:
+        return fn
+    metric_names = BUILTIN_METRICS + tuple(spec.metrics)
+    grad_names = spec.gradient_names()
+    keys = spec.keys
+    stride = spec.history_stride
+    adjoint = diffrax.ForwardMode() if grad_names else None
+
+    def solve(params, command, values):
+        p = params
+        for j, key in enumerate(keys):
+            p = set_value(p, key, values[j])
+        sol = simulate(
+            p, command, spec.t1, rate=spec.rate, rtol=spec.rtol, throw=False,
+            max_steps=spec.max_steps, adjoint=adjoint,
+        )  # fmt: skip
+        m = _metrics(spec, p, sol)
+        for name, f in spec.metrics.items():
+            m[name] = jnp.asarray(f(sol), dtype=jnp.float64).reshape(())
+        return sol, m
+
+    def one(params, command, values):
+        if grad_names:
+
+            def smooth(v):
+                sol, m = solve(params, command, v)
+                return jnp.stack([m[g] for g in grad_names]), (sol, m)
+
+            jac, (sol, m) = jax.jacfwd(smooth, has_aux=True)(values)
+        else:
+            sol, m = solve(params, command, values)
+            jac = jnp.zeros((0, len(keys)))
+        ok = sol.status == STATUS_OK
+        code = jnp.where(
+            (sol.status == STATUS_SOLVER) & (sol.result == diffrax.RESULTS.max_steps_reached),
+            STATUS_SOLVER + _MAX_STEPS_FLAG, sol.status,
+        )  # fmt: skip
+        metrics = jnp.stack([m[k] for k in metric_names])
+        out = {
+            "metrics": jnp.where(ok, metrics, jnp.nan),
+            "grads": jnp.where(ok, jac, jnp.nan),
+            "n_steps": sol.stats["num_steps"],
+            "status": code,
+            "t_end": sol.t_end,
+        }
+        if stride:
+            chans = [getattr(sol, c)[::stride] for c in spec.history_channels]
+            out["history"] = jnp.concatenate(chans, axis=-1)
+        return out
+
+    fn = _COMPILED[ck] = eqx.filter_jit(jax.vmap(one, in_axes=(None, None, 0)))
+    return fn
+
+
+class ChunkRunner:
+    """Runs the chunks of one sweep definition with its (cached) compiled function."""
+
+    def __init__(self, spec: SweepSpec):
+        self.spec = spec
+        self.metric_names = BUILTIN_METRICS + tuple(spec.metrics)
+        self.grad_names = spec.gradient_names()
+        self._fn = _chunk_function(spec)
+        self._params = jax.tree.map(jnp.asarray, spec.params)
+        self._command = jax.tree.map(lambda x: jnp.asarray(x) if eqx.is_array_like(x) else x,
+                                     spec.command)  # fmt: skip
+        self._all = spec.samples()
+
+    def run(self, index: int) -> dict[str, Any]:
+        """Run chunk `index`; return host arrays (rows of the samples of this chunk)."""
+        spec = self.spec
+        lo, hi = spec.chunk_range(index)
+        values = self._all[lo:hi]
+        batch = values.copy()
+        invalid: dict[int, str] = {}
+        for i, row in enumerate(values):  # physically impossible samples are not simulated
+            p = spec.params
+            for j, key in enumerate(spec.keys):
+                p = set_value(p, key, row[j])
+            try:
+                validate_params(p, "sample")
+            except ParameterError as err:
+                invalid[i] = str(err).removeprefix("sample: ")
+        good = [i for i in range(len(values)) if i not in invalid]
+        filler = batch[good[0]] if good else None
+        if filler is None:  # the whole chunk is invalid: nothing to simulate
+            return self._invalid_only(lo, hi, values, invalid)
+        for i in invalid:
+            batch[i] = filler
+        pad = np.repeat(filler[None], spec.chunk - len(batch), axis=0)
+        out = self._fn(self._params, self._command, jnp.asarray(np.concatenate([batch, pad])))
+        out = {k: np.array(v[: hi - lo]) for k, v in jax.device_get(out).items()}
+        codes = out["status"].astype(np.int64)
+        for i in invalid:
+            codes[i] = STATUS_INVALID
+            out["metrics"][i] = np.nan
+            out["grads"][i] = np.nan
+            out["n_steps"][i] = 0
+            out["t_end"][i] = np.nan
+            if "history" in out:
+                out["history"][i] = np.nan
+        out["status_text"] = [status_text(int(c), invalid.get(i, "")) for i, c in
+                              enumerate(codes)]  # fmt: skip
+        out["values"] = values
+        out["sample"] = np.arange(lo, hi, dtype=np.int64)
+        return out
+
+    def _invalid_only(self, lo, hi, values, invalid):
+        spec, n = self.spec, hi - lo
+        out = {
+            "metrics": np.full((n, len(self.metric_names)), np.nan),
+            "grads": np.full((n, len(self.grad_names), len(spec.keys)), np.nan),
+            "n_steps": np.zeros(n, np.int64),
+            "t_end": np.full(n, np.nan),
+            "status_text": [status_text(STATUS_INVALID, invalid[i]) for i in range(n)],
+            "values": values,
+            "sample": np.arange(lo, hi, dtype=np.int64),
+        }
+        if spec.history_stride:
+            n_t = len(range(0, _n_times(spec), spec.history_stride))
+            out["history"] = np.full((n, n_t, 6 * len(spec.history_channels)), np.nan)
+        return out
+
+
+def _n_times(spec: SweepSpec) -> int:
+    from .._simulate import sample_times
+
+    return len(sample_times(0.0, float(spec.t1), float(spec.rate)))
+
+
+# --- per-process cache of compiled chunk functions ------------------------------------------
+
+_RUNNERS: dict[str, ChunkRunner] = {}
+_LOCK = threading.Lock()  # a Dask worker may run several tasks in threads
+
+
+def runner_for(key: str, spec: SweepSpec | bytes) -> ChunkRunner:
+    """The cached `ChunkRunner` for `key` (built from `spec`, pickled or not, on first use)."""
+    with _LOCK:
+        runner = _RUNNERS.get(key)
+        if runner is None:
+            if isinstance(spec, bytes):
+                spec = pickle.loads(spec)
+            if len(_RUNNERS) > 4:  # a long-lived worker serving many sweeps: keep a few
+                _RUNNERS.pop(next(iter(_RUNNERS)))
+            runner = _RUNNERS[key] = ChunkRunner(spec)
+        return runner
+
+
+def run_chunk_task(key: str, spec_bytes: bytes, index: int) -> dict[str, Any]:
+    """Worker entry point (process pool or Dask): run chunk `index` of a pickled spec."""
+    import ddts_jax  # noqa: F401  (float64 mode in a fresh process)
+
+    return runner_for(key, spec_bytes).run(index)
+
+
+def warm_up(key: str, spec_bytes: bytes) -> int:
+    """Build (not yet compile) the runner in a worker; returns the process id."""
+    import os
+
+    runner_for(key, spec_bytes)
+    return os.getpid()

@@ -1,0 +1,173 @@
+"""`ddts sweep`: the command line of Monte-Carlo sweeps (registered in ddts_jax.cli)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..cli import (
+    EXIT_OK,
+    PLOT_SUFFIXES,
+    BadInput,
+    Subcommand,
+    check_output_path,
+    positive_float,
+)
+
+
+def _positive_int(what: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{what} must be at least 1, got {text!r}")
+        return value
+
+    parse.__name__ = what
+    return parse
+
+
+def _non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a non-negative number of seconds, got {text!r}")
+    return value
+
+
+def _vary(text: str) -> tuple[str, str]:
+    key, sep, dist = text.partition("=")
+    if not sep or not key.strip() or not dist.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=DIST (e.g. hydraulics.beta_e="
+                                         f"uniform:5e8:9e8), got {text!r}")  # fmt: skip
+    return key.strip(), dist.strip()
+
+
+_EPILOG = """\
+distributions (--vary KEY=DIST, KEY a scalar dotted key of the parameter file):
+  uniform:LO:HI            LO < HI
+  normal:MEAN:SD           SD > 0
+  lognormal:MEDIAN:SIGMA   SIGMA of the natural log; MEDIAN, SIGMA > 0
+  truncnormal:MEAN:SD:LO:HI
+  grid:V1,V2,...           grids of several keys form their product; every grid point is
+                           combined with every draw: N = n x grid size (sample i is draw
+                           i // G at grid point i % G); with grids only --n defaults to 1
+  samplers: random (numpy PCG64), lhs, sobol (scipy.stats.qmc, scrambled), all seeded
+
+results (--out FILE.parquet), one row per sample:
+  sample, one column per varied key, max_leg_error, rms_leg_error (|l_p - l_c| over the
+  six legs, t >= --settle), max_pose_error_<x_I..phi> (t >= --settle), max_abs_dp,
+  min_stroke_margin, max_bending, n_steps, t_end, status ('ok' or the failure), and with
+  --gradients d_rms_leg_error/d_<key> (forward-mode autodiff).  Metrics are sampled at
+  --rate and are NaN for failed samples.
+  Chunks are written to <out>.parts/ as they finish: rerunning an interrupted sweep with the
+  same command resumes it and ends with the same file as an uninterrupted run.  A
+  different sweep against an existing output is refused.
+
+time histories (--histories FILE.h5 --history-rate HZ): dataset 'histories' (sample x time
+  x channel), 't', 'sample', attribute 'channels'.  --rate must be a multiple of HZ.
+
+exit status: 0 success (failed samples are data, reported in their rows), 2 bad input
+"""
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--params", metavar="FILE", type=Path, default=None,
+                   help="base facility file (default: the embedded reference facility)")
+    p.add_argument("--command", metavar="FILE", type=Path, default=None,
+                   help="command file (default: the embedded sine command)")
+    p.add_argument("--t1", metavar="S", type=positive_float("seconds"), required=True,
+                   help="horizon of every simulation, s")
+    p.add_argument("--vary", metavar="KEY=DIST", type=_vary, action="append", required=True,
+                   help="a varied key and its distribution (repeat for several)")
+    p.add_argument("--n", metavar="N", type=_positive_int("--n"), default=None,
+                   help="draws from the non-grid distributions")
+    p.add_argument("--sampler", choices=("random", "lhs", "sobol"), default="random")
+    p.add_argument("--seed", metavar="S", type=int, default=0)
+    p.add_argument("--settle", metavar="S", type=_non_negative_float, default=1.0,
+                   help="ignore t < S in the tracking-error metrics (default 1.0)")
+    p.add_argument("--rate", metavar="HZ", type=positive_float("Hz"), default=1000.0,
+                   help="sample rate of the metrics, Hz (default 1000)")
+    p.add_argument("--chunk", metavar="C", type=_positive_int("--chunk"), default=32,
+                   help="samples per vmapped batch (default 32)")
+    p.add_argument("--max-steps", metavar="K", type=_positive_int("--max-steps"), default=None,
+                   help="solver step budget per sample (default 1500 t1 + 500)")
+    p.add_argument("--gradients", action="store_true",
+                   help="add d(rms_leg_error)/d(key) per sample (forward-mode autodiff)")
+    p.add_argument("--out", metavar="FILE.parquet", type=Path, required=True)
+    p.add_argument("--histories", metavar="FILE.h5", type=Path, default=None)
+    p.add_argument("--history-rate", metavar="HZ", type=positive_float("Hz"), default=None)
+    p.add_argument("--history-channels", metavar="LIST", default="pose,l_p,dp",
+                   help="comma-separated: pose, cmd_pose, l_p, ldot_p, l_c, p1, p2, dp")
+    p.add_argument("--engine", choices=("local", "dask"), default="local")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="an existing Dask scheduler (default: start a LocalCluster)")
+    p.add_argument("--workers", metavar="K", type=_positive_int("--workers"), default=1,
+                   help="worker processes (local: spawned; dask: LocalCluster workers)")
+    p.add_argument("--plot", metavar="FILE.png", type=Path, default=None,
+                   help="histograms of the metrics, scatter against each varied key")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")  # fmt: skip
+
+
+def _run(args: argparse.Namespace) -> int:
+    from .. import load_command, load_params
+    from ..io import atomic_write_bytes
+    from ._run import run_sweep, summary
+    from ._spec import SweepSpec
+
+    check_output_path(args.out, "output file", (".parquet",))
+    if args.plot is not None:
+        check_output_path(args.plot, "plot file", PLOT_SUFFIXES)
+    if args.histories is not None:
+        check_output_path(args.histories, "histories file", (".h5", ".hdf5"))
+    if args.scheduler is not None and args.engine != "dask":
+        raise BadInput("--scheduler needs --engine dask")
+    vary: dict[str, str] = {}
+    for key, dist in args.vary:
+        if key in vary:
+            raise BadInput(f"--vary {key}: given twice")
+        vary[key] = dist
+    params = load_params(args.params)
+    command = load_command(args.command)
+    spec = SweepSpec(
+        params, command, args.t1, vary, n=args.n, sampler=args.sampler, seed=args.seed,
+        settle=args.settle, rate=args.rate, chunk=args.chunk, max_steps=args.max_steps,
+        gradients=args.gradients, history_rate=args.history_rate,
+        history_channels=tuple(c.strip() for c in args.history_channels.split(",") if c.strip()),
+    )  # fmt: skip
+    print(f"ddts sweep: {spec.n_samples} samples in {spec.n_chunks} chunks of {spec.chunk}, "
+          f"t1 = {spec.t1:g} s, engine {args.engine} ({args.workers} worker(s))", flush=True)
+    table = run_sweep(
+        spec, args.out, histories=args.histories, engine=args.engine, workers=args.workers,
+        scheduler=args.scheduler, progress=not args.no_progress,
+    )  # fmt: skip
+    print(summary(table, spec))
+    print(f"ddts: wrote {args.out}")
+    if args.histories is not None:
+        print(f"ddts: wrote {args.histories}")
+    if args.plot is not None:
+        from ..plots import figure_png_bytes
+        from ._plots import plot_sweep
+
+        png = figure_png_bytes(plot_sweep(table, spec.keys), dpi=80)
+        try:
+            atomic_write_bytes(args.plot, png)
+        except OSError as err:
+            raise BadInput(f"{args.plot}: cannot write: {err.strerror or err}") from None
+        print(f"ddts: wrote {args.plot}")
+    return EXIT_OK
+
+
+SUBCOMMAND = Subcommand(
+    name="sweep",
+    help="Monte-Carlo parameter sweep: vmapped chunks, Parquet rows, resumable, local or Dask",
+    description="Run many simulations of one facility with varied parameters and record\n"
+    "tracking metrics per sample (docs/sweep.md).",
+    epilog=_EPILOG,
+    add_arguments=_add_arguments,
+    run=_run,
+)

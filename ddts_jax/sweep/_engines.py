@@ -1,0 +1,142 @@
+"""Where chunks run: in this process, in K spawned processes, or on Dask workers.
+
+Every engine runs the same `ChunkRunner` on the same chunks (same chunk size, so the same
+compiled function), so the rows are identical whichever engine computed them.  Each engine
+yields `(chunk index, results)` as chunks finish, in any order; the caller writes them.
+Worker processes are *spawned* (JAX does not survive `fork`); each builds and compiles its
+chunk function once and reuses it for all its chunks.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+from ._chunk import run_chunk_task, runner_for
+from ._spec import SweepError
+
+ENGINES = ("local", "dask")
+#: one XLA thread per worker process when several share the cores (see benchmarks/run.py).
+WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+SCHEDULER_TIMEOUT = 5.0  # s to reach an existing Dask scheduler
+
+
+def _init_worker(xla_flags: str) -> None:
+    if xla_flags:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + xla_flags).strip()
+
+
+class InProcess:
+    """`--engine local` with one worker: chunks run here, one after another."""
+
+    def __init__(self, key: str, spec, spec_bytes: bytes):
+        self.key, self.spec = key, spec
+
+    def open(self) -> None:
+        pass
+
+    def map(self, pending: Sequence[int]) -> Iterator[tuple[int, dict[str, Any]]]:
+        runner = runner_for(self.key, self.spec)
+        for index in pending:
+            yield index, runner.run(index)
+
+    def close(self) -> None:
+        pass
+
+
+class ProcessPool:
+    """`--engine local --workers K`: K spawned processes (concurrent.futures)."""
+
+    def __init__(self, key: str, spec_bytes: bytes, workers: int):
+        self.key, self.spec_bytes, self.workers = key, spec_bytes, workers
+        self.pool = None
+
+    def open(self) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.pool = ProcessPoolExecutor(
+            max_workers=self.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(WORKER_XLA_FLAGS,),
+        )
+
+    def map(self, pending):
+        from concurrent.futures import as_completed
+
+        futures = {self.pool.submit(run_chunk_task, self.key, self.spec_bytes, i): i
+                   for i in pending}  # fmt: skip
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+class Dask:
+    """`--engine dask`: a `LocalCluster` of `workers` processes, or `Client(scheduler)`."""
+
+    def __init__(self, key: str, spec_bytes: bytes, workers: int, scheduler: str | None):
+        self.key, self.spec_bytes = key, spec_bytes
+        self.workers, self.scheduler = workers, scheduler
+        self.client = self.cluster = None
+
+    def open(self) -> None:
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise SweepError("--engine dask needs dask.distributed: pip install "
+                             "'ddts-jax[dask]'") from None  # fmt: skip
+        if self.scheduler is not None:
+            try:
+                self.client = Client(self.scheduler, timeout=SCHEDULER_TIMEOUT)
+            except (OSError, TimeoutError, ValueError) as err:
+                detail = " ".join(str(err).split()) or type(err).__name__
+                raise SweepError(f"--scheduler {self.scheduler}: cannot reach the Dask "
+                                 f"scheduler ({detail[:160]})") from None  # fmt: skip
+        else:
+            self.cluster = LocalCluster(
+                n_workers=self.workers, threads_per_worker=1, processes=True,
+                dashboard_address=None, silence_logs=logging.ERROR,
+                env={"XLA_FLAGS": WORKER_XLA_FLAGS} if self.workers > 1 else {},
+            )  # fmt: skip
+            self.client = Client(self.cluster)
+
+    def map(self, pending):
+        from dask.distributed import as_completed
+
+        futures = {}
+        for i in pending:
+            fut = self.client.submit(run_chunk_task, self.key, self.spec_bytes, i, pure=False,
+                                     key=f"ddts-sweep-{self.key}-{i}")  # fmt: skip
+            futures[fut.key] = (i, fut)
+        for fut in as_completed([f for _, f in futures.values()]):
+            index = futures[fut.key][0]
+            result = fut.result()
+            fut.release()
+            yield index, result
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def make_engine(engine: str, key: str, spec, spec_bytes: bytes, workers: int,
+                scheduler: str | None):  # fmt: skip
+    if engine not in ENGINES:
+        raise SweepError(f"unknown engine {engine!r} (use one of {', '.join(ENGINES)})")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise SweepError(f"--workers must be a positive integer, got {workers!r}")
+    if scheduler is not None and engine != "dask":
+        raise SweepError("--scheduler needs --engine dask")
+    if engine == "dask":
+        return Dask(key, spec_bytes, workers, scheduler)
+    if workers == 1:
+        return InProcess(key, spec, spec_bytes)
+    return ProcessPool(key, spec_bytes, workers)

@@ -1,0 +1,215 @@
+"""Monte-Carlo sweeps (ddts_jax.sweep): sampling, agreement with single simulations,
+chunking, failure isolation, resume, gradients, engines.
+
+Every sweep here uses t1 = 0.3 s, 100 Hz metrics and chunks of 4 with the same varied keys,
+so they share one compiled chunk function per process (compile time dominates)."""
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from scipy import stats
+
+import ddts_jax as ddts
+from ddts_jax.sweep import BUILTIN_METRICS, SweepError, SweepSpec, run_sweep, summary
+
+T1, RATE, SETTLE, CHUNK = 0.3, 100.0, 0.1, 4
+K_G = 0.0495  # the reference facility's servo.K_g
+BETA = "uniform:5e8:9e8"
+
+
+def make_spec(params, command, k_g=(K_G,), n=5, **kw):
+    vary = {"hydraulics.beta_e": BETA, "servo.K_g": "grid:" + ",".join(map(repr, k_g))}
+    kw = {"settle": SETTLE, "rate": RATE, "chunk": CHUNK, "seed": 7, **kw}
+    return SweepSpec(params, command, T1, vary, n=n, **kw)
+
+
+@pytest.fixture(scope="module")
+def base(params, command):
+    spec = make_spec(params, command)
+    return spec, run_sweep(spec, progress=False)
+
+
+def col(table, name):
+    return np.asarray(table.column(name).to_numpy(zero_copy_only=False))
+
+
+# --- sampling (no simulation) ------------------------------------------------------------
+
+
+def test_sample_table_is_a_function_of_the_definition(params, command):
+    a = make_spec(params, command, k_g=(K_G, 0.05, 0.06), n=6).samples()
+    b = make_spec(params, command, k_g=(K_G, 0.05, 0.06), n=6, chunk=5).samples()
+    np.testing.assert_array_equal(a, b)  # the chunk size does not enter the samples
+    assert a.shape == (18, 2)
+    # sample i = draw i // G at grid point i % G
+    np.testing.assert_array_equal(a[:, 1], np.tile([K_G, 0.05, 0.06], 6))
+    np.testing.assert_array_equal(a[::3, 0], a[1::3, 0])
+    c = make_spec(params, command, n=6, seed=8).samples()
+    assert not np.array_equal(a[::3, 0], c[:, 0])
+
+
+@pytest.mark.parametrize("sampler", ["random", "lhs", "sobol"])
+def test_samplers_scale_to_each_distribution(params, command, sampler):
+    vary = {"hydraulics.beta_e": "uniform:5e8:9e8", "friction.F_f": "normal:2000:100",
+            "table.m_T": "lognormal:5000:0.1", "hydraulics.K_c": "truncnormal:1e-11:5e-12:0:2e-11"}
+    n = 2048
+    x = SweepSpec(params, command, 2.0, vary, n=n, sampler=sampler, seed=1).samples()
+    assert np.all((x[:, 0] >= 5e8) & (x[:, 0] < 9e8))
+    assert stats.kstest((x[:, 0] - 5e8) / 4e8, "uniform").pvalue > 1e-3
+    assert stats.kstest(x[:, 1], "norm", args=(2000, 100)).pvalue > 1e-3
+    assert stats.kstest(np.log(x[:, 2] / 5000) / 0.1, "norm").pvalue > 1e-3
+    assert np.all((x[:, 3] >= 0) & (x[:, 3] <= 2e-11))
+    assert stats.kstest(x[:, 3], stats.truncnorm(-2, 2, loc=1e-11, scale=5e-12).cdf).pvalue > 1e-3
+    if sampler == "lhs":  # one draw in each of the n strata
+        strata = np.floor((x[:, 0] - 5e8) / 4e8 * n).astype(int)
+        assert sorted(strata) == list(range(n))
+
+
+# --- simulation ------------------------------------------------------------------------
+
+
+def test_sample_equals_a_single_simulate(base, params, command):
+    spec, table = base
+    assert table.num_rows == 5 and list(col(table, "sample")) == list(range(5))
+    i = 3
+    p = ddts.set_value(params, "hydraulics.beta_e", col(table, "hydraulics.beta_e")[i])
+    p = ddts.set_value(p, "servo.K_g", col(table, "servo.K_g")[i])
+    sol = ddts.simulate(p, command, T1, rate=RATE, throw=False, max_steps=spec.max_steps)
+    assert int(sol.status) == 0
+    t = np.asarray(sol.t)
+    after = t >= SETTLE - 1e-12
+    err = np.abs(np.asarray(sol.l_p) - np.asarray(sol.l_c))[after]
+    pose_err = np.abs(np.asarray(sol.pose) - np.asarray(sol.cmd_pose))[after].max(axis=0)
+    l_p = np.asarray(sol.l_p)
+    l_0, l_pm = float(p.actuator.l_0), float(p.actuator.l_pm)
+    q = np.asarray(sol.state.q_e)
+    expect = {
+        "max_leg_error": err.max(),
+        "rms_leg_error": np.sqrt(np.mean(err**2)),
+        **{f"max_pose_error_{n}": pose_err[j] for j, n in enumerate(ddts.POSE_NAMES)},
+        "max_abs_dp": np.abs(np.asarray(sol.dp)).max(),
+        "min_stroke_margin": np.minimum(l_p - l_0, l_0 + l_pm - l_p).min(),
+        "max_bending": np.sqrt((q**2).sum(axis=-1)).max(),
+    }
+    assert set(expect) == set(BUILTIN_METRICS)
+    for name, value in expect.items():  # vmapped vs unbatched code: round-off only
+        np.testing.assert_allclose(col(table, name)[i], value, rtol=1e-9, err_msg=name)
+    assert col(table, "n_steps")[i] == int(sol.stats["num_steps"])
+    assert col(table, "status")[i] == "ok" and col(table, "t_end")[i] == pytest.approx(T1)
+
+
+def test_chunking_does_not_change_results(base, params, command):
+    spec, table = base
+    other = run_sweep(make_spec(params, command, chunk=2), progress=False)
+    for name in table.column_names:
+        a, b = col(table, name), col(other, name)
+        if a.dtype.kind == "f":  # different batch sizes compile differently: round-off only
+            np.testing.assert_allclose(a, b, rtol=1e-10, atol=0, err_msg=name)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+def test_failing_samples_are_isolated(base, params, command):
+    # servo.K_g = 50 (1000x) makes the loop unstable: a leg leaves its stroke within ms;
+    # K_g = -1 is not a valid facility.  The good samples are bit-for-bit unchanged.
+    spec, good = base
+    mixed = run_sweep(make_spec(params, command, k_g=(K_G, 50.0, -1.0)), progress=False)
+    assert mixed.num_rows == 15
+    status = col(mixed, "status")
+    assert list(status[0::3]) == ["ok"] * 5
+    assert all(s == "stroke limit exceeded" for s in status[1::3])
+    assert all(s.startswith("invalid parameters: servo.K_g = -1.0: must be positive")
+               for s in status[2::3])
+    for name in BUILTIN_METRICS + ("n_steps", "t_end", "hydraulics.beta_e"):
+        np.testing.assert_array_equal(col(mixed, name)[0::3], col(good, name), err_msg=name)
+        if name in BUILTIN_METRICS:
+            assert np.all(np.isnan(col(mixed, name)[1::3]))
+    assert np.all(col(mixed, "t_end")[1::3] < 0.1)  # stopped early by the stroke event
+    assert np.all(col(mixed, "n_steps")[1::3] < col(good, "n_steps"))
+    text = summary(mixed, spec)
+    assert "5 x stroke limit exceeded" in text and "15 samples, 5 ok, 10 failed" in text
+
+
+def test_resume_after_interruption_gives_the_identical_file(tmp_path, base, params, command,
+                                                            monkeypatch):
+    spec = make_spec(params, command, n=10)  # 3 chunks
+    ref = tmp_path / "ref.parquet"
+    run_sweep(spec, ref, progress=False)
+    assert not (tmp_path / "ref.parquet.parts").exists()
+
+    out = tmp_path / "out.parquet"
+    parts = tmp_path / "out.parquet.parts"
+
+    from ddts_jax.sweep._chunk import ChunkRunner
+
+    real_run, calls = ChunkRunner.run, []
+
+    def run_then_interrupt(self, index):  # Ctrl-C in the middle of the second chunk
+        calls.append(index)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real_run(self, index)
+
+    monkeypatch.setattr(ChunkRunner, "run", run_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, out, progress=False)
+    monkeypatch.undo()
+    assert not out.exists() and (parts / "chunk_000000.parquet").exists()
+    # a process killed while writing chunk 1 leaves a temporary file behind
+    (parts / ".chunk_000001.parquet.abc.tmp").write_bytes(b"PAR1 truncated")
+    # a different definition against these parts is refused, and writes nothing
+    with pytest.raises(SweepError, match="different sweep definition"):
+        run_sweep(make_spec(params, command, n=10, seed=8), out, progress=False)
+
+    computed = []
+    table = run_sweep(spec, out, progress=False, on_chunk=computed.append)
+    assert computed and 0 not in computed  # only the chunks that did not finish
+    assert sorted(computed) == [1, 2]
+    assert out.read_bytes() == ref.read_bytes()
+    assert not parts.exists()
+    assert table.equals(pq.read_table(ref))
+
+    again = []  # a finished sweep is recognised: nothing recomputed
+    assert run_sweep(spec, out, progress=False, on_chunk=again.append).equals(table)
+    assert again == []
+    with pytest.raises(SweepError, match="holds a different sweep"):
+        run_sweep(make_spec(params, command, n=11), out, progress=False)
+    assert out.read_bytes() == ref.read_bytes()
+
+
+def dp_final(sol):
+    """A user metric: mean differential pressure at t1, Pa."""
+    return sol.dp[-1].mean()
+
+
+def test_gradients_match_finite_differences(params, command):
+    b, h = 7e8, 7e8 * 1e-3
+    vary = {"hydraulics.beta_e": f"grid:{b - h!r},{b!r},{b + h!r}"}
+    spec = SweepSpec(params, command, T1, vary, settle=SETTLE, rate=RATE, chunk=CHUNK,
+                     gradients=True, metrics={"dp_final": dp_final},
+                     gradient_metrics=("dp_final",))
+    table = run_sweep(spec, progress=False)
+    assert "d_rms_leg_error/d_hydraulics.beta_e" in table.column_names
+    for metric in ("rms_leg_error", "dp_final"):
+        m = col(table, metric)
+        fd = (m[2] - m[0]) / (2 * h)
+        ad = col(table, f"d_{metric}/d_hydraulics.beta_e")[1]
+        # central difference: truncation O(h^2) and solver noise ~ rtol * m / h
+        np.testing.assert_allclose(ad, fd, rtol=2e-3, err_msg=metric)
+        assert ad != 0
+
+
+def test_spawned_process_and_dask_give_the_same_rows(base, params, command, monkeypatch):
+    pytest.importorskip("dask.distributed")
+    from ddts_jax.sweep import _engines
+
+    spec = make_spec(params, command, n=10)
+    here = run_sweep(spec, progress=False)
+    # the --workers K pool with one spawned process (each process compiles once; K = 1
+    # keeps the test to one compile, K > 1 only adds processes to the same pool)
+    pool = _engines.ProcessPool
+    monkeypatch.setattr(_engines, "InProcess", lambda key, spec, spec_bytes: pool(key, spec_bytes, 1))
+    assert run_sweep(spec, progress=False).equals(here)
+    monkeypatch.undo()
+    dask = run_sweep(spec, progress=False, engine="dask", workers=2)
+    assert dask.equals(here)

@@ -1,0 +1,104 @@
+"""`ddts sweep` on the command line: a full run (Parquet, histories, plot, summary, resume of
+a finished run) and every kind of bad input (exit 2, one line, nothing written)."""
+
+import h5py
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+import ddts_jax as ddts
+from ddts_jax.cli import main
+
+BASE = ["sweep", "--t1", "0.3", "--settle", "0.1", "--rate", "100", "--chunk", "4",
+        "--seed", "7", "--no-progress"]
+VARY = ["--vary", "hydraulics.beta_e=uniform:5e8:9e8", "--vary", "servo.K_g=grid:0.0495"]
+
+
+def test_cli_sweep_writes_rows_histories_and_plot(tmp_path, capsys, params, command):
+    out, h5, png = tmp_path / "s.parquet", tmp_path / "h.h5", tmp_path / "s.png"
+    argv = BASE + VARY + ["--n", "5", "--out", str(out), "--histories", str(h5),
+                          "--history-rate", "50", "--history-channels", "l_p,dp",
+                          "--plot", str(png)]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "5 samples, 5 ok, 0 failed" in text and "rms_leg_error" in text
+    table = pq.read_table(out)
+    assert table.column_names[:3] == ["sample", "hydraulics.beta_e", "servo.K_g"]
+    assert table.num_rows == 5 and set(table.column("status").to_pylist()) == {"ok"}
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with h5py.File(h5) as f:
+        hist, t = f["histories"][...], f["t"][...]
+        channels = list(f.attrs["channels"])
+    assert hist.shape == (5, 16, 12) and channels[0] == "l_p_1" and channels[6] == "dp_1"
+    np.testing.assert_allclose(t, np.arange(16) / 50)
+    # sample 2's history is the single simulation's channels at 50 Hz
+    p = ddts.set_value(params, "hydraulics.beta_e", table.column("hydraulics.beta_e")[2].as_py())
+    sol = ddts.simulate(p, command, 0.3, rate=100.0, throw=False, max_steps=950)
+    np.testing.assert_allclose(hist[2, :, :6], np.asarray(sol.l_p)[::2], rtol=1e-9)
+    np.testing.assert_allclose(hist[2, :, 6:], np.asarray(sol.dp)[::2], rtol=1e-7, atol=1e-3)
+    # rerunning the finished sweep recomputes nothing and keeps the files
+    before = out.read_bytes(), h5.read_bytes()
+    assert main(argv) == 0
+    assert (out.read_bytes(), h5.read_bytes()) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["h.h5", "s.parquet", "s.png"]
+
+
+BAD = [
+    (VARY[:2] + ["--vary", "servo.K_gg=uniform:1:2"], "unknown parameter key 'servo.K_gg'"),
+    (["--vary", "hydraulics.beta_e=uniform:5e8"], "expected uniform:LO:HI"),
+    (["--vary", "hydraulics.beta_e=gauss:1:2"], "unknown distribution 'gauss'"),
+    (["--vary", "hydraulics.beta_e=uniform:9e8:5e8"], "LO must be smaller than HI"),
+    (["--vary", "hydraulics.beta_e=normal:7e8:0"], "SD must be positive"),
+    (["--vary", "hydraulics.beta_e=truncnormal:7e8:-1:5e8:9e8"], "SD must be positive"),
+    (["--vary", "hydraulics.beta_e=lognormal:-7e8:0.1"], "MEDIAN and SIGMA must be positive"),
+    (["--vary", "hydraulics.beta_e=grid:1,x"], "expected numbers"),
+    (["--vary", "hydraulics.beta_e"], "expected KEY=DIST"),
+    (["--vary", "geometry.r_a=uniform:1:2"], "only scalar keys"),
+    (VARY + ["--n", "0"], "--n must be at least 1"),
+    (VARY[:2], "--n is needed"),
+    (VARY + ["--n", "2", "--settle", "0.5"], "--settle must lie in"),
+    (VARY + ["--n", "2", "--sampler", "halton"], "invalid choice"),
+    (VARY + ["--n", "2", "--histories", "{tmp}/h.h5", "--history-rate", "30"], "must divide"),
+    (VARY + ["--n", "2", "--histories", "{tmp}/h.h5"], "--histories needs --history-rate"),
+    (VARY + ["--n", "2", "--scheduler", "tcp://127.0.0.1:9"], "--scheduler needs --engine dask"),
+    (VARY + ["--n", "2", "--engine", "dask", "--scheduler", "tcp://127.0.0.1:9"],
+     "cannot reach the Dask scheduler"),
+]
+
+
+@pytest.mark.parametrize("extra, message", BAD)
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, extra, message):
+    extra = [a.replace("{tmp}", str(tmp_path)) for a in extra]
+    out = tmp_path / "s.parquet"
+    assert main(BASE + extra + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("out, message", [
+    ("missing/s.parquet", "does not exist"),
+    ("s.csv", "unknown format"),
+    ("ro/s.parquet", "not writable"),
+])
+def test_unwritable_output_exits_2(tmp_path, capsys, out, message):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        if message == "not writable" and (ro / "x").parent.stat() and __import__("os").access(ro, 2):
+            pytest.skip("running as a user that can write anywhere")
+        assert main(BASE + VARY + ["--n", "2", "--out", str(tmp_path / out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and message in err, err
+        assert [p.name for p in tmp_path.iterdir()] == ["ro"] and list(ro.iterdir()) == []
+    finally:
+        ro.chmod(0o700)
+
+
+def test_a_different_sweep_against_an_existing_output_is_refused(tmp_path, capsys):
+    out = tmp_path / "s.parquet"
+    out.write_bytes(b"not a sweep")
+    assert main(BASE + VARY + ["--n", "2", "--out", str(out)]) == 2
+    assert "is not a ddts sweep result" in capsys.readouterr().err
+    assert out.read_bytes() == b"not a sweep" and len(list(tmp_path.iterdir())) == 1
