@@ -118,6 +118,7 @@ def _solve(
     adjoint: diffrax.AbstractAdjoint,
     progress: bool,
     dt0: float | None,
+    fixed_step: bool,
 ) -> Solution:
     # The solver integrates the flat 90-vector divided by each state's typical magnitude:
     # one array instead of 15 pytree leaves (every Runge-Kutta stage combination is then
@@ -146,7 +147,10 @@ def _solve(
         y0.to_flat() / scale,
         args=(params, command),
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        stepsize_controller=(
+            diffrax.PIDController(rtol=rtol, atol=atol) if dt0 is None or not fixed_step
+            else diffrax.ConstantStepSize()
+        ),
         adjoint=adjoint,
         event=diffrax.Event(
             (stroke, nonfinite), root_finder=optx.Newton(rtol=1e-10, atol=1e-10)
@@ -202,6 +206,7 @@ def simulate(
     adjoint: diffrax.AbstractAdjoint | None = None,
     progress: bool = False,
     dt0: float | None = None,
+    dt: float | None = None,
 ) -> Solution:
     """Simulate the DDTS table from `t0` to `t1` under `command`.
 
@@ -222,6 +227,12 @@ def simulate(
     - `adjoint`: diffrax adjoint; default `RecursiveCheckpointAdjoint` (reverse mode, for
       `jax.grad`); use `diffrax.ForwardMode()` for `jax.jacfwd`.
     - `progress`: show a tqdm progress bar.
+    - `dt0`: first step of the adaptive solver (default: chosen by diffrax).
+    - `dt`: take fixed steps of `dt` seconds instead of adaptive ones (`rtol`/`atol` are then
+      unused).  Under `vmap` adaptive members run in lock-step until the slowest finishes;
+      fixed steps cost the same for every member.  The accuracy is then the user's
+      responsibility: `benchmarks/solver_choice.py` measures it for the default command
+      (Tsit5 is stable up to about dt = 5 ms for the reference facility).
 
     **Returns:** a `Solution`.  Works under `jax.vmap` over `params` and `command` and is
     differentiable with respect to every numeric parameter.
@@ -230,6 +241,8 @@ def simulate(
         raise ValueError(f"t1 must be greater than t0, got t0={t0}, t1={t1}")
     if not rate > 0:
         raise ValueError(f"rate must be positive, got {rate}")
+    if dt is not None and not dt > 0:
+        raise ValueError(f"dt must be positive, got {dt}")
     ts = jnp.asarray(sample_times(float(t0), float(t1), float(rate)))
     if y0 is None:
         y0 = initial_state(params, command, t0)
@@ -244,7 +257,8 @@ def simulate(
         max_steps,
         diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
         bool(progress),
-        dt0,
+        dt0 if dt is None else float(dt),
+        dt is not None,
     )
     if not throw:
         return sol

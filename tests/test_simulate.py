@@ -369,3 +369,15 @@ def test_solver_failure_reported_and_raised(params, command):
     assert np.all(np.isnan(np.asarray(sol.l_p)[~np.asarray(sol.valid)]))
     with pytest.raises(ddts_jax.SimulationError, match="solver failure.*at t = "):
         ddts_jax.simulate(params, command, 0.5, max_steps=20)
+
+
+def test_fixed_step_option(params, command):
+    """`dt=` takes exactly (t1 - t0)/dt fixed Tsit5 steps and agrees with the adaptive solve
+    to well inside the 1e-6 m accuracy target (2 ms is inside Tsit5's stability limit)."""
+    adaptive = ddts_jax.simulate(params, command, 0.3)
+    fixed = ddts_jax.simulate(params, command, 0.3, dt=2e-3)
+    assert int(fixed.stats["num_steps"]) == 150
+    assert int(fixed.stats["num_rejected_steps"]) == 0
+    np.testing.assert_allclose(np.asarray(fixed.l_p), np.asarray(adaptive.l_p), rtol=0, atol=1e-7)
+    with pytest.raises(ValueError, match="dt must be positive"):
+        ddts_jax.simulate(params, command, 0.3, dt=0.0)
