@@ -41,5 +41,6 @@ from .io import (  # noqa: E402
     save_command as save_command,
     save_params as save_params,
 )
+from .sweep import SweepSpec as SweepSpec, run_sweep as run_sweep  # noqa: E402
 
 __version__ = "0.1.0"
