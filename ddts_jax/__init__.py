@@ -42,5 +42,11 @@ from .io import (  # noqa: E402
     save_params as save_params,
 )
 from .sweep import SweepSpec as SweepSpec, run_sweep as run_sweep  # noqa: E402
+from .analysis import (  # noqa: E402
+    frequency_response as frequency_response,
+    linearize as linearize,
+    modes as modes,
+    workspace as workspace,
+)
 
 __version__ = "0.1.0"
