@@ -297,10 +297,12 @@ def load_log(
         _check_units(source, name, col)
 
     # the uniform grid
-    period = float(np.median(np.diff(t)))
+    dts = np.diff(t)
+    period = float(np.median(dts))
     if rate is None:
-        rate = 1.0 / period
-        if abs(rate - round(rate)) < 1e-6 * rate:  # recorded at a whole number of Hz
+        # mean spacing of consecutive samples outside gaps (jitter averages out)
+        rate = 1.0 / float(np.mean(dts[dts <= DEFAULT_MAX_GAP * period]))
+        if abs(rate - round(rate)) < 1e-3 * rate:  # recorded at a whole number of Hz
             rate = float(round(rate))
     n = int(np.floor((t[-1] - t[0]) * rate * (1 + 1e-12))) + 1
     if n < 4:

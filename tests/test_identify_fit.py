@@ -1,0 +1,153 @@
+"""Identification on one short synthetic log: noise-free recovery (LM), the Jacobian through
+the solve against finite differences, Adam, and the `ddts identify` command end to end.
+
+One problem shape throughout (0.5 s at 200 Hz, channels l_p and dp, three keys), so the
+Levenberg-Marquardt step compiles once for the module and the command reuses it.
+"""
+
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ddts_jax as ddts
+from ddts_jax.cli import main
+from ddts_jax.identify import identify, load_log
+from ddts_jax.identify._loss import _residuals_of, build_problem
+from ddts_jax.identify._fit import _rj
+from ddts_jax.identify._plot import _predict
+from ddts_jax.io import save_results
+
+T1, RATE = 0.5, 200.0
+KEYS = ("hydraulics.beta_e", "friction.B_p", "servo.K_g")
+FACTORS = (1.2, 0.8, 1.1)  # initial guess / truth
+CHANNELS = ("l_p", "dp")
+
+
+def table_command(command, t1=T1, rate=RATE):
+    """The command as a table sampled on the log grid (what a replayed log gives back)."""
+    t = np.arange(int(round(t1 * rate)) + 1) / rate
+    return ddts.TableCommand.from_samples(t, np.stack([np.asarray(command.pose(ti)) for ti in t]))
+
+
+def perturbed(params, keys=KEYS, factors=FACTORS):
+    for k, f in zip(keys, factors):
+        params = ddts.set_value(params, k, float(ddts.get_value(params, k)) * f)
+    return params
+
+
+def truth_values(params, keys=KEYS):
+    return np.array([float(ddts.get_value(params, k)) for k in keys])
+
+
+@pytest.fixture(scope="module")
+def log_file(params, command, tmp_path_factory):
+    sol = ddts.simulate(params, table_command(command), T1, rate=RATE)
+    path = tmp_path_factory.mktemp("identify") / "log.csv"
+    save_results(sol, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def fit(params, log_file):
+    log = load_log(log_file)
+    history = []
+    result = identify([log], perturbed(params), KEYS, channels=CHANNELS, max_iter=30,
+                      progress=lambda i, loss, text: history.append((i, loss)))
+    return log, result, history
+
+
+def test_noise_free_recovery(params, fit):
+    _, result, history = fit
+    truth = truth_values(params)
+    np.testing.assert_allclose(result.initial, truth * np.array(FACTORS), rtol=1e-12)
+    np.testing.assert_allclose(result.estimate, truth, rtol=1e-6)
+    assert result.converged
+    assert len(history) == result.iterations == len(result.loss_history)
+    assert history[-1][1] < 1e-6 * history[0][1]
+    # the residual at the truth is (numerically) zero
+    assert result.rms_after["l_p"] < 1e-10 and result.rms_after["dp"] < 1e-3
+    assert result.rms_before["dp"] > 1e3
+    # the fitted parameter set is complete: the fitted keys changed, the others not
+    for k, v in zip(KEYS, result.estimate):
+        assert float(ddts.get_value(result.params, k)) == pytest.approx(v, rel=1e-15)
+    assert float(result.params.hydraulics.K_c) == float(params.hydraulics.K_c)
+    rep = result.report()
+    assert set(rep["parameters"][KEYS[0]]) == {"initial", "estimate", "std_error",
+                                               "ci95_low", "ci95_high"}
+
+
+@pytest.fixture(scope="module")
+def tight_problem(params, log_file):
+    """The problem at solver rtol 1e-10: adaptive step sizes are held fixed by the derivative
+    (diffrax), so AD and FD differ by the step-size sensitivity, O(rtol); at 1e-10 that is
+    1e-5 .. 1e-4 of a column, far below what a wrong Jacobian would give."""
+    problem, _ = build_problem([load_log(log_file)], params, KEYS, channels=CHANNELS,
+                               rtol=1e-10)
+    return problem
+
+
+def test_jacobian_through_solve_matches_finite_differences(params, tight_problem):
+    """`residuals_and_jacobian` (one forward-mode pass through diffrax, the Jacobian of
+    Levenberg-Marquardt's custom JVP and Adam's gradient) against central differences of
+    the plain residual, step 1e-3 in log space, at the truth."""
+    problem = tight_problem
+    theta = jnp.log(jnp.asarray(truth_values(params)))
+    r, J = _rj(theta, problem)
+    J = np.asarray(J)
+
+    def res(th):
+        return np.asarray(_residuals_of(problem, _predict(problem, jnp.asarray(th))))
+
+    np.testing.assert_allclose(res(theta), np.asarray(r), atol=1e-4)  # batched vs plain solve
+    h = 1e-3
+    for j, e in enumerate(np.eye(len(KEYS))):
+        fd = (res(theta + h * e) - res(theta - h * e)) / (2 * h)
+        err = np.linalg.norm(J[:, j] - fd) / np.linalg.norm(fd)
+        assert err < 1e-3, (KEYS[j], err)
+    # the gradient of the loss 0.5 |r|^2 that Adam uses: J^T r, here at a point off the truth
+    theta1 = theta + jnp.array([0.05, -0.05, 0.02])
+    r1, J1 = _rj(theta1, problem)
+    g = np.asarray(J1).T @ np.asarray(r1)
+    loss = lambda th: 0.5 * np.sum(res(th) ** 2)  # noqa: E731
+    g_fd = [(loss(theta1 + h * e) - loss(theta1 - h * e)) / (2 * h) for e in np.eye(len(KEYS))]
+    np.testing.assert_allclose(g, g_fd, rtol=0, atol=2e-3 * np.linalg.norm(g_fd))
+
+
+def test_adam_decreases_the_loss(params, log_file):
+    """Adam (optax, cosine schedule, forward-mode gradients J^T r) from 5 % off: the loss
+    falls by an order of magnitude in a few iterations and the parameters move towards the
+    truth."""
+    log = load_log(log_file)
+    start = perturbed(params, factors=(1.05, 0.95, 1.05))
+    result = identify([log], start, KEYS, channels=CHANNELS, optimizer="adam", max_iter=5,
+                      learning_rate=0.02)
+    truth = truth_values(params)
+    assert result.loss_history[-1] < 0.1 * result.loss_history[0]
+    err0 = np.linalg.norm(result.initial / truth - 1)
+    err1 = np.linalg.norm(result.estimate / truth - 1)
+    assert err1 < err0
+
+
+def test_cli_identify_end_to_end(params, log_file, tmp_path, capsys):
+    init = tmp_path / "init.toml"
+    ddts.save_params(perturbed(params), init)
+    out, report, plot = tmp_path / "fitted.toml", tmp_path / "report.json", tmp_path / "fit.png"
+    rc = main(["identify", "--log", str(log_file), "--params", str(init), "--fit", ",".join(KEYS),
+               "--channels", ",".join(CHANNELS), "--max-iter", "30", "--out", str(out),
+               "--report", str(report), "--plot", str(plot)])  # fmt: skip
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert "iteration 1: loss" in captured.err  # a progress line per iteration
+    fitted = ddts.load_params(out)  # loadable by `ddts simulate`
+    np.testing.assert_allclose(truth_values(fitted), truth_values(params), rtol=1e-6)
+    rep = json.loads(report.read_text())
+    for k in KEYS:
+        entry = rep["parameters"][k]
+        assert entry["ci95_low"] <= entry["estimate"] <= entry["ci95_high"]
+        assert entry["initial"] != pytest.approx(entry["estimate"])
+    assert rep["converged"] is True and rep["iterations"] >= 1 and rep["wall_s"] > 0
+    assert set(rep["rms_residual"]) == {"l_p", "dp"}
+    assert len(rep["correlation"]["matrix"]) == len(KEYS)
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
