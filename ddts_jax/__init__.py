@@ -48,5 +48,10 @@ from .analysis import (  # noqa: E402
     modes as modes,
     workspace as workspace,
 )
+from .identify import (  # noqa: E402
+    IdentifyResult as IdentifyResult,
+    identify as identify,
+    load_log as load_log,
+)
 
 __version__ = "0.1.0"
