@@ -48,9 +48,11 @@ from .analysis import (  # noqa: E402
     modes as modes,
     workspace as workspace,
 )
+# (the fitting function is re-exported as `identify_parameters`, so that `ddts_jax.identify`
+# stays the subpackage)
 from .identify import (  # noqa: E402
     IdentifyResult as IdentifyResult,
-    identify as identify,
+    identify as identify_parameters,
     load_log as load_log,
 )
 
