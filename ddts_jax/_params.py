@@ -163,7 +163,7 @@ MODEL_CHOICES: dict[str, tuple[Any, ...]] = {
 }
 
 #: `velocity_terms` values that are implemented.
-IMPLEMENTED_VELOCITY_TERMS = ("seed",)
+IMPLEMENTED_VELOCITY_TERMS = ("seed", "full")
 
 
 def section_keys(section: str) -> list[str]:

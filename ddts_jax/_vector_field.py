@@ -15,6 +15,7 @@ from jaxtyping import Array, Float
 from ._actuator import piston_force, pressure_rates
 from ._commands import AbstractCommand
 from ._dynamics import accelerations, bending_forces, table_forces
+from ._full_terms import extra_forces
 from ._linalg import matvec, rows_dot
 from ._kinematics import (
     ActuatorFrames,
@@ -90,6 +91,9 @@ def evaluate(t, y: State, params: Params, command: AbstractCommand) -> tuple[Sta
         C_e = bending_forces(params, frames.l_p, y.q_e, y.qdot_e)
     else:
         C_e = jnp.zeros((6, 2))
+    if params.model.velocity_terms == "full":  # the exact Lagrangian terms (model-notes 4.7)
+        extra6, extra_e = extra_forces(params, y)
+        C6, C_e = C6 + extra6, C_e + extra_e
     udot6, qddot_e = accelerations(params, frames, C6, C_e)
     lddot_p = leg_accelerations(frames, A, params.geometry.r_a, y.v_T, y.omega, udot6, ldot_p)
 

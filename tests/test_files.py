@@ -220,13 +220,15 @@ def test_bad_parameter_file(tmp_path, case):
     assert "\n" not in msg  # one line
 
 
-def test_velocity_terms_full_not_implemented(tmp_path):
+def test_velocity_terms_full_loads(tmp_path):
+    """"full" (model-notes 4.7) is implemented; a bogus value is rejected (velocity_terms_bogus)."""
     path = tmp_path / "full.toml"
     path.write_text(_edit(REF_TEXT, 'velocity_terms = "seed"', 'velocity_terms = "full"'))
-    with pytest.raises(ParameterError, match="not implemented") as info:
+    assert ddts_jax.load_params(path).model.velocity_terms == "full"
+    path.write_text(_edit(REF_TEXT, 'velocity_terms = "seed"', 'velocity_terms = "exact"'))
+    with pytest.raises(ParameterError, match="must be one of") as info:
         ddts_jax.load_params(path)
-    msg = str(info.value)
-    assert str(path) in msg and "model.velocity_terms" in msg and "'full'" in msg
+    assert "model.velocity_terms" in str(info.value) and "'exact'" in str(info.value)
 
 
 def test_malformed_toml(tmp_path):
