@@ -205,10 +205,16 @@ def test_no_subcommand_exit_2(capsys):
 
 
 def test_unknown_subcommand_exit_2(capsys):
-    # Planned subcommands are not registered until they exist.
-    for name in ("sweep", "identify", "modes", "freqresp", "workspace"):
+    for name in ("bogus", "simulat", "fit"):
         assert main([name]) == 2
         assert "invalid choice" in _stderr_line(capsys)
+
+
+def test_implemented_subcommands_are_registered(capsys):
+    assert main(["--help"]) == 0
+    text = capsys.readouterr().out
+    for name in ("simulate", "sweep", "identify", "modes", "freqresp", "workspace"):
+        assert name in text
 
 
 def test_unknown_parameter_key_exit_2(tmp_path, capsys):
