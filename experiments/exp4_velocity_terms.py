@@ -104,7 +104,7 @@ def main() -> None:
                  "(reference facility)")  # fmt: skip
     save_figure(fig, OUT / "exp4_velocity_terms.png")
     (ROOT / "docs" / "images").mkdir(exist_ok=True)
-    shutil.copyfile(OUT / "exp4_velocity_terms.png", ROOT / "docs" / "images" / "velocity_terms.png")
+    shutil.copyfile(OUT / "exp4_velocity_terms.png", ROOT / "docs/images/velocity_terms.png")
 
     lines = ["# Experiment 4: the seed's velocity terms (section 6.1) versus the exact terms", "",
              "Reference facility (bending on, servo on, default solver rtol 1e-6), "
@@ -131,7 +131,8 @@ def main() -> None:
               "(docs/images/velocity_terms.png).", "",
               "The same-state difference grows roughly with the square of the table speed "
               f"(centrifugal and coriolis terms): 0.01 g would take a table speed of about "
-              f"{v_bound:.1f} m/s for this motion pattern.  The two runs differ less once the start-up "
+              f"{v_bound:.1f} m/s for this motion pattern.  The two runs differ less once the "
+              "start-up "
               "transient (the sine's command rate is not zero at t = 0) has died out: the servo "
               "makes the table follow the command, so the acceleration is set by the command "
               "and the extra terms show as slightly different leg forces instead; the floor "

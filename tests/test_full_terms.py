@@ -132,11 +132,13 @@ def test_extra_terms_match_finite_difference_lagrangian(params):
     n = 18
 
     def u_of(q, qd):  # eq 1 inverted, eq 18
-        return jnp.concatenate([rotation_matrix(q[3:6]).T @ qd[:3], body_rates(q[3:6], qd[3:6]), qd[6:]])
+        A = rotation_matrix(q[3:6])
+        return jnp.concatenate([A.T @ qd[:3], body_rates(q[3:6], qd[3:6]), qd[6:]])
 
     def qdot_of(x):  # x = (q, u): eqs 1 and 3
         q, u = x[:n], x[n:]
-        return jnp.concatenate([rotation_matrix(q[3:6]) @ u[:3], euler_rates(q[3:6], u[3:6]), u[6:]])
+        A = rotation_matrix(q[3:6])
+        return jnp.concatenate([A @ u[:3], euler_rates(q[3:6], u[3:6]), u[6:]])
 
     def T_q(x):  # x = (q, qdot)
         q = x[:n]
