@@ -162,9 +162,6 @@ MODEL_CHOICES: dict[str, tuple[Any, ...]] = {
     "hp_form": ("consistent", "seed_literal"),
 }
 
-#: `velocity_terms` values that are implemented.
-IMPLEMENTED_VELOCITY_TERMS = ("seed", "full")
-
 
 def section_keys(section: str) -> list[str]:
     """Key names of one section, in declaration order."""
@@ -207,7 +204,7 @@ def params_from_dict(data: dict[str, dict[str, Any]], source: str = "<dict>") ->
 
     Raises `ParameterError` (naming `source`, the key and the value) for an unknown or
     missing section or key, a wrong type or shape, a non-finite or physically impossible
-    value, or a model option that is not implemented.
+    value, or an unknown model option.
     """
     if not isinstance(data, dict):
         raise ParameterError(source, None, data, "expected a table of sections")
@@ -302,14 +299,11 @@ def validate_params(params: Params, source: str = "<params>") -> None:
     definite over the stroke (I_A - m_q l_c^2 > 0); coefficients, gains, damping ratios and
     filter corners non-negative, with K_f, K_g, omega_pf1, alpha and v_bw positive.
     """
-    m = params.model
-    if m.velocity_terms not in IMPLEMENTED_VELOCITY_TERMS:
-        raise ParameterError(
-            source,
-            "model.velocity_terms",
-            m.velocity_terms,
-            "not implemented yet (only 'seed' is available in this version)",
-        )
+    for key, choices in MODEL_CHOICES.items():  # also for Params built in Python
+        value = getattr(params.model, key)
+        if value not in choices:
+            options = ", ".join(repr(c) for c in choices)
+            raise ParameterError(source, f"model.{key}", value, f"must be one of {options}")
     v = {k: np.asarray(get_value(params, k), dtype=np.float64) for k in numeric_keys()}
     for key, value in v.items():
         if not np.all(np.isfinite(value)):
