@@ -37,7 +37,7 @@ def main():
     sins = len(re.findall(r" sine\(", hlo))
     print(f"single member: {single * 1e6:.2f} us per call, {fusions} fusions, {sins} sin ops")
     for B in (64, 512, 2048):
-        yb = jax.tree.map(lambda a: jnp.broadcast_to(a, (B,) + a.shape) * 1.0, y0)
+        yb = jax.tree.map(lambda a, B=B: jnp.broadcast_to(a, (B,) + a.shape) * 1.0, y0)
         fb = jax.vmap(f, in_axes=(None, 0))
         per, _ = loop_cost(fb, yb, n=200)
         print(f"B={B:5d}: {per / B * 1e6:.3f} us per member-call")

@@ -52,7 +52,7 @@ from .analysis import (  # noqa: E402
 # stays the subpackage)
 from .identify import (  # noqa: E402
     IdentifyResult as IdentifyResult,
-    identify as identify_parameters,
+    identify as identify_parameters,  # noqa: F401
     load_log as load_log,
 )
 

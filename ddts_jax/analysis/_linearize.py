@@ -49,7 +49,7 @@ class HeldCommand(AbstractCommand):
 def state_names() -> list[str]:
     """Names of the 90 flat states (model-notes section 1), e.g. `x_I`, `y_e3`, `p1_2`."""
     names = list(POSE_NAMES) + ["xdot_T", "ydot_T", "zdot_T", "w_x", "w_y", "w_z"]
-    for field, width, shape in LAYOUT[4:]:
+    for field, width, _shape in LAYOUT[4:]:
         if field in ("q_e", "qdot_e"):
             d = "dot" if field == "qdot_e" else ""
             names += [f"{c}{d}_e{i + 1}" for i in range(6) for c in ("y", "z")]
