@@ -102,3 +102,38 @@ def test_a_different_sweep_against_an_existing_output_is_refused(tmp_path, capsy
     assert main(BASE + VARY + ["--n", "2", "--out", str(out)]) == 2
     assert "is not a ddts sweep result" in capsys.readouterr().err
     assert out.read_bytes() == b"not a sweep" and len(list(tmp_path.iterdir())) == 1
+
+
+def test_resume_after_kill_9_gives_the_identical_file(tmp_path, capsys):
+    """A real `kill -9` of a running `ddts sweep` (a separate process) after its first chunk is
+    on disk; the same command rerun resumes and ends with the file of an uninterrupted run."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    argv = BASE + VARY + ["--n", "48"]  # 12 chunks of 4
+    ref = tmp_path / "ref.parquet"
+    assert main(argv + ["--out", str(ref)]) == 0
+    out = tmp_path / "out.parquet"
+    parts = tmp_path / "out.parquet.parts"
+    proc = subprocess.Popen([sys.executable, "-m", "ddts_jax", *argv, "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 300
+        while not (parts.exists() and any(parts.glob("chunk_*.parquet"))):
+            assert proc.poll() is None, "the sweep ended before it could be killed"
+            assert time.monotonic() < deadline, "no chunk written within 300 s"
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    assert not out.exists()  # killed before the end: no (half-written) output
+    done_before = len(list(parts.glob("chunk_*.parquet")))
+    assert 1 <= done_before < 12
+    capsys.readouterr()
+    assert main(argv + ["--out", str(out)]) == 0
+    assert out.read_bytes() == ref.read_bytes()
+    assert not parts.exists()
