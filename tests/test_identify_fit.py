@@ -151,3 +151,16 @@ def test_cli_identify_end_to_end(params, log_file, tmp_path, capsys):
     assert set(rep["rms_residual"]) == {"l_p", "dp"}
     assert len(rep["correlation"]["matrix"]) == len(KEYS)
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_multi_start_recovers_the_truth(params, log_file):
+    """Three initial guesses solved together under vmap (the first the given one, the others
+    spread around it in log space): the best start reaches the truth, and the progress
+    line counts the converged starts."""
+    log = load_log(log_file)
+    lines = []
+    result = identify([log], perturbed(params), KEYS, channels=CHANNELS, max_iter=30, starts=3,
+                      progress=lambda i, loss, text: lines.append(text))
+    np.testing.assert_allclose(result.estimate, truth_values(params), rtol=1e-6)
+    assert result.converged
+    assert any("/3 starts converged" in text for text in lines)
