@@ -41,3 +41,9 @@ class SimulationError(RuntimeError):
 def _short(value: Any) -> str:
     text = repr(value)
     return text if len(text) <= 80 else text[:77] + "..."
+
+
+def one_line(err: BaseException) -> str:
+    """An exception's message folded onto one line (at most 200 characters)."""
+    text = " ".join(str(err).split()) or type(err).__name__
+    return text if len(text) <= 200 else text[:197] + "..."

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .._commands import POSE_NAMES, AbstractCommand, TableCommand
-from .._errors import InputError
+from .._errors import InputError, one_line
 
 #: measurable channel groups: name -> the log columns of the group.
 CHANNEL_GROUPS: dict[str, tuple[str, ...]] = {
@@ -119,7 +119,7 @@ def read_log_table(path: str | os.PathLike) -> tuple[tuple[str, ...], list[np.nd
     except PermissionError:
         raise InputError(f"{source}: permission denied") from None
     except Exception as err:  # the readers' own errors: one line
-        raise InputError(f"{source}: malformed {fmt} log: {_one_line(err)}") from None
+        raise InputError(f"{source}: malformed {fmt} log: {one_line(err)}") from None
 
 
 def _read_mat(path) -> tuple[tuple[str, ...], list[np.ndarray]]:
@@ -400,8 +400,3 @@ def estimate_sigma(values: np.ndarray, mask: np.ndarray) -> float:
     if d2.size < 3:
         return 0.0
     return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
-
-
-def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split()) or type(err).__name__
-    return text if len(text) <= 200 else text[:197] + "..."

@@ -38,7 +38,7 @@ import numpy as np
 
 from .._commands import POSE_NAMES
 from ._atomic import atomic_write, atomic_write_bytes
-from .._errors import InputError
+from .._errors import InputError, one_line
 
 #: column names of a result table, in order.
 RESULT_COLUMNS: tuple[str, ...] = (
@@ -142,7 +142,7 @@ def read_results(path: str | os.PathLike) -> tuple[tuple[str, ...], np.ndarray]:
     except PermissionError:
         raise InputError(f"{source}: permission denied") from None
     except Exception as err:  # the readers' own errors (pyarrow, h5py, numpy): one line
-        raise InputError(f"{source}: malformed {fmt} result file: {_one_line(err)}") from None
+        raise InputError(f"{source}: malformed {fmt} result file: {one_line(err)}") from None
 
 
 # --- writers -----------------------------------------------------------------------------
@@ -216,8 +216,3 @@ def _read_hdf5(path) -> tuple[tuple[str, ...], np.ndarray]:
         raise InputError(f"{path}: columns have different lengths")
     data = np.stack(cols, axis=1) if cols else np.zeros((0, 0))
     return columns, data
-
-
-def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split()) or type(err).__name__
-    return text if len(text) <= 200 else text[:197] + "..."
