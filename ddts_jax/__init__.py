@@ -33,6 +33,7 @@ from ._params import (  # noqa: E402
     validate_params as validate_params,
 )
 from ._simulate import Solution as Solution, simulate as simulate  # noqa: E402
+from ._batch import simulate_batch as simulate_batch  # noqa: E402
 from ._state import State as State  # noqa: E402
 from ._vector_field import vector_field as vector_field  # noqa: E402
 from .io import (  # noqa: E402

@@ -162,13 +162,17 @@ def _solve(
     # The second SubSaveAt holds the time the solve actually reached (the event time when
     # one terminated it; diffrax's `sol.t1` is the requested end time).
     t_end = sol.ts[1][-1]
+    # diffrax reports a real-valued event on a sign change only: a start outside the
+    # stroke is a failure at t0.
+    outside0 = stroke_margin(params, y0) <= 0.0
+    t_end = jnp.where(outside0, ts[0], t_end)
     valid = ts <= t_end
     ys = unscale(jnp.where(valid[:, None], sol.ys[0], jnp.nan))
     l_p, ldot_p, cmd_pose, l_c = jax.vmap(lambda t, y: _outputs(params, command, t, y))(ts, ys)
     stroke_hit, nonfinite_hit = sol.event_mask
     status = jnp.where(
-        sol.result == diffrax.RESULTS.event_occurred,
-        jnp.where(nonfinite_hit, STATUS_NONFINITE, STATUS_STROKE),
+        (sol.result == diffrax.RESULTS.event_occurred) | outside0,
+        jnp.where(nonfinite_hit & ~outside0, STATUS_NONFINITE, STATUS_STROKE),
         jnp.where(sol.result == diffrax.RESULTS.successful, STATUS_OK, STATUS_SOLVER),
     )
     return Solution(
