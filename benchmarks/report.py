@@ -98,6 +98,13 @@ def markdown(r: dict) -> str:
             f"{t['steps']} steps ({t['rejected_steps']} rejected), real-time factor "
             f"{g(t['real_time_factor'])} |"
         )
+        tp = t.get("pinned")
+        if tp:
+            lines.append(
+                "| the same, process pinned to one core (one XLA thread) | "
+                f"{span(tp['wall_s'], 1e3, ' ms')}, real-time factor "
+                f"{g(tp['real_time_factor'])} |"
+            )
         lines.append(f"| compile of the 10 s trajectory (first call) | {g(t['first_call_s'])} s |")
     for meth, sp in (_get(r, "baselines", "scipy") or {}).items():
         lines.append(
@@ -117,6 +124,7 @@ def markdown(r: dict) -> str:
     # ---- throughput
     b = r.get("batch", {})
     single, multi = b.get("single", {}), b.get("multi", {})
+    sh1, sh2 = b.get("shared_single", {}), b.get("shared_multi", {})
     dp5, rk4 = (nbc or {}).get("dp5", {}), (nbc or {}).get("rk4", {})
     scipy = _get(r, "baselines", "scipy", "RK45")
     Bs = sorted({int(k) for k in list(single) + list(multi) + list(dp5) + list(rk4)})
@@ -124,22 +132,25 @@ def markdown(r: dict) -> str:
         lines.append(
             "Throughput in simulated seconds per wall second (B trajectories of "
             f"{g(b.get('t1', 2.0))} s, output at {g(b.get('rate', 100.0))} Hz, "
-            "median of repeats; x = ddts_jax / baseline, best of the two ddts_jax "
-            "columns):"
+            "median of repeats; `vmap` = `jax.vmap(simulate)`, one adaptive step per member; "
+            "`batch` = `simulate_batch`, one shared step; x = best ddts_jax column / "
+            "baseline; steps: per member for vmap, shared for batch):"
         )
         lines.append("")
         lines.append(
-            "| B | ddts_jax 1 proc | ddts_jax 2 procs | Numba DP5 | Numba RK4 | x DP5 | "
-            "x RK4 | x SciPy RK45 | steps | 1 proc wall s | compile s |"
+            "| B | vmap 1 proc | vmap 2 procs | batch 1 proc | batch 2 procs | Numba DP5 | "
+            "Numba RK4 | x DP5 | x RK4 | x SciPy RK45 | steps vmap / batch | compile s |"
         )
-        lines.append("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+        lines.append("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
         for B in Bs:
             k = str(B)
             s1 = _get(single, k, "sim_s_per_s")
             s2 = _get(multi, k, "sim_s_per_s")
+            b1 = _get(sh1, k, "sim_s_per_s")
+            b2 = _get(sh2, k, "sim_s_per_s")
             d5 = _get(dp5, k, "sim_s_per_s")
             r4 = _get(rk4, k, "sim_s_per_s")
-            best = max([x for x in (s1, s2) if x is not None], default=None)
+            best = max([x for x in (s1, s2, b1, b2) if x is not None], default=None)
 
             def ratio(base, best=best):
                 return g(best / base, 2) if best and base else "-"
@@ -149,10 +160,13 @@ def markdown(r: dict) -> str:
                 if k in single and "steps_min" in single[k]
                 else "-"
             )
+            if _get(sh1, k, "steps_max") is not None:
+                steps += f" / {sh1[k]['steps_max']}"
+            comp = [_get(single, k, "compile_s", 0), _get(sh1, k, "compile_s", 0)]
             lines.append(
-                f"| {B} | {g(s1)} | {g(s2) if k in multi else '-'} | {g(d5)} | {g(r4)} | "
+                f"| {B} | {g(s1)} | {g(s2)} | {g(b1)} | {g(b2)} | {g(d5)} | {g(r4)} | "
                 f"{ratio(d5)} | {ratio(r4)} | {ratio(scipy and scipy['sim_s_per_s'])} | {steps} | "
-                f"{span(_get(single, k, 'wall_s'))} | {g(_get(single, k, 'compile_s', 0))} |"
+                f"{' / '.join(g(c) for c in comp if c is not None)} |"
             )
         lines.append("")
 

@@ -202,7 +202,10 @@ def w_compile_forward(a: dict) -> None:
 
 
 def w_trajectory(a: dict) -> None:
-    """One 10 s trajectory (default rate 1000 Hz): compile, then >= 5 timed repeats."""
+    """One 10 s trajectory (default rate 1000 Hz): compile, then >= 5 timed repeats.
+    With `core`, the process is first pinned to that one core."""
+    if a.get("core") is not None:
+        os.sched_setaffinity(0, {int(a["core"])})
     jax, d, _ = _jax_setup()
     params, command = d.load_params(), d.load_command()
     t = time.perf_counter()
@@ -232,6 +235,7 @@ def w_trajectory(a: dict) -> None:
             "rejected_steps": int(sol.stats["num_rejected_steps"]),
             "status": int(sol.status),
             "solver": _solver_name(),
+            "affinity": sorted(os.sched_getaffinity(0)),
         },
     )
 
@@ -308,7 +312,8 @@ def w_gradients(a: dict) -> None:
 
 
 def w_batch(a: dict) -> None:
-    """Members [lo, hi) of the B-member perturbed batch under jit(vmap(simulate)).
+    """Members [lo, hi) of the B-member perturbed batch under jit(vmap(simulate)), or with
+    `engine = "shared"` under jit(simulate_batch) (one shared step for the members).
 
     Compiles ahead of time (trace and XLA compile timed apart), optionally runs once, prints
     READY, then runs once per GO line and answers DONE <seconds>, until EXIT."""
@@ -326,7 +331,12 @@ def w_batch(a: dict) -> None:
     def one(p, c, fi):
         return d.simulate(_perturbed(d, p, fi), c, T_BATCH, throw=False, rate=RATE_BATCH)
 
-    fn = jax.jit(jax.vmap(one, in_axes=(None, None, 0)))
+    def shared(p, c, fs):
+        ps = jax.vmap(lambda fi: _perturbed(d, p, fi))(fs)
+        return d.simulate_batch(ps, c, T_BATCH, rate=RATE_BATCH)
+
+    engine = a.get("engine", "vmap")
+    fn = jax.jit(shared) if engine == "shared" else jax.jit(jax.vmap(one, in_axes=(None, None, 0)))
     t = time.perf_counter()
     lowered = fn.lower(params, command, f)
     t_trace = time.perf_counter() - t
@@ -369,6 +379,7 @@ def w_batch(a: dict) -> None:
             "B": B,
             "lo": lo,
             "hi": hi,
+            "engine": engine,
             "core": a.get("core"),
             "affinity": sorted(os.sched_getaffinity(0)),
             "xla_flags": os.environ.get("XLA_FLAGS", ""),
@@ -530,9 +541,10 @@ def run_worker(
     *,
     label: str | None = None,
     timeout: float = WORKER_TIMEOUT,
+    env: dict | None = None,
 ) -> dict:
     """Run a non-interactive worker to the end; its RESULT payloads by tag."""
-    w = Worker(name, wargs or {}, label=label or name)
+    w = Worker(name, wargs or {}, label=label or name, env=env)
     try:
         return w.close(timeout)
     except BaseException:
@@ -540,7 +552,7 @@ def run_worker(
         raise
 
 
-def measure_batch(B: int, processes: int) -> dict:
+def measure_batch(B: int, processes: int, engine: str = "vmap") -> dict:
     """Throughput of a B-member batch: one process (all cores, default threading, run through
     the rusage wrapper) or `processes` processes pinned one per core, B/processes each.
 
@@ -551,8 +563,8 @@ def measure_batch(B: int, processes: int) -> dict:
         workers = [
             Worker(
                 "batch",
-                {"B": B, "lo": 0, "hi": B, "warmup": warm},
-                label=f"1 proc B={B}",
+                {"B": B, "lo": 0, "hi": B, "warmup": warm, "engine": engine},
+                label=f"1 proc B={B} {engine}",
                 wrap=True,
             )
         ]
@@ -563,8 +575,9 @@ def measure_batch(B: int, processes: int) -> dict:
         workers = [
             Worker(
                 "batch",
-                {"B": B, "lo": bounds[k], "hi": bounds[k + 1], "warmup": warm, "core": cores[k]},
-                label=f"{processes} proc B={B} #{k}",
+                {"B": B, "lo": bounds[k], "hi": bounds[k + 1], "warmup": warm, "core": cores[k],
+                 "engine": engine},
+                label=f"{processes} proc B={B} {engine} #{k}",
                 env={"XLA_FLAGS": PAIR_XLA_FLAGS},
             )
             for k in range(processes)
@@ -590,6 +603,7 @@ def measure_batch(B: int, processes: int) -> dict:
     med = statistics.median(walls)
     out = {
         "B": B,
+        "engine": engine,
         "processes": processes,
         "cores": cores,
         "members_per_process": [k["hi"] - k["lo"] for k in kids],
@@ -650,11 +664,19 @@ def sec_trajectory(ctx: dict) -> dict:
         f"({r['wall_s']['min'] * 1e3:.1f}-{r['wall_s']['max'] * 1e3:.1f}), {r['steps']} steps, "
         f"real-time factor {r['real_time_factor']:.1f}"
     )
+    # XLA's CPU runtime hands work between its threads inside every step when a buffer
+    # exceeds 512 bytes (benchmarks/README.md); one core, one thread avoids the hand-offs.
+    core = sorted(os.sched_getaffinity(0))[0]
+    log(f"trajectory: the same, process pinned to core {core}")
+    p = run_worker("trajectory", {"repeats": 7, "core": core}, label="trajectory pinned",
+                   env={"XLA_FLAGS": PAIR_XLA_FLAGS})["trajectory"]  # fmt: skip
+    log(f"trajectory pinned: {p['wall_s']['median'] * 1e3:.1f} ms median")
+    r["pinned"] = p
     return {"trajectory": r}
 
 
 def sec_batch(ctx: dict) -> dict:
-    single, multi = {}, {}
+    single, multi, shared_single, shared_multi = {}, {}, {}, {}
     res = {
         "batch": {
             "t1": T_BATCH,
@@ -666,6 +688,8 @@ def sec_batch(ctx: dict) -> dict:
             "pair_xla_flags": PAIR_XLA_FLAGS,
             "single": single,
             "multi": multi,
+            "shared_single": shared_single,
+            "shared_multi": shared_multi,
         }
     }
     import numpy as np
@@ -696,6 +720,22 @@ def sec_batch(ctx: dict) -> dict:
         # Same members, so the same steps up to rounding (XLA vectorises B and B/2 apart).
         r["steps_sum_minus_single"] = r["steps_sum"] - single[str(B)]["steps_sum"]
         ctx["partial"](res)
+    # simulate_batch: the same members as one system with one shared step
+    for B in ctx["Bs"]:
+        if B < N_PAIR:
+            continue
+        for procs, store in ((1, shared_single), (N_PAIR, shared_multi)):
+            if procs > 1 and n_cores < N_PAIR:
+                store[str(B)] = {"skipped": f"only {n_cores} core(s) available"}
+                continue
+            log(f"batch: B={B}, simulate_batch (shared step), {procs} process(es)")
+            store[str(B)] = r = measure_batch(B, procs, engine="shared")
+            log(
+                f"batch: B={B} simulate_batch {procs} proc: {r['sim_s_per_s']:.1f} sim-s/s "
+                f"(wall {r['wall_s']['median']:.3f} s, shared steps {r['steps_max']}, "
+                f"ok {r['status_ok']}/{B})"
+            )
+            ctx["partial"](res)
     return res
 
 
@@ -966,13 +1006,15 @@ def plot(results: dict, path: Path) -> None:
         pts = sorted((int(B), r["sim_s_per_s"]) for B, r in d.items() if "sim_s_per_s" in r)
         return [p[0] for p in pts], [p[1] for p in pts]
 
-    for key, label, style in (
-        ("single", "ddts_jax, 1 process", "o-"),
-        ("multi", f"ddts_jax, {N_PAIR} pinned processes", "s-"),
+    for key, label, style, color in (
+        ("single", "ddts_jax vmap(simulate), 1 process", "o-", "C0"),
+        ("multi", f"ddts_jax vmap(simulate), {N_PAIR} pinned processes", "s-", "C1"),
+        ("shared_single", "ddts_jax simulate_batch, 1 process", "o-", "C6"),
+        ("shared_multi", f"ddts_jax simulate_batch, {N_PAIR} pinned processes", "s-", "C9"),
     ):
         x, y = series(batch.get(key, {}))
         if x:
-            ax.plot(x, y, style, color="C0" if key == "single" else "C1", label=label)
+            ax.plot(x, y, style, color=color, label=label)
     for key, label, color in (
         ("dp5", "Numba DP5 (prange)", "C2"),
         ("rk4", "Numba RK4 dt 3.6 ms", "C3"),
