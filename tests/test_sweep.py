@@ -130,6 +130,36 @@ def test_failing_samples_are_isolated(base, params, command):
     assert "5 x stroke limit exceeded" in text and "15 samples, 5 ok, 10 failed" in text
 
 
+def test_shared_step_sweep_agrees_and_isolates_failures(params, command):
+    """`shared_step` (simulate_batch per chunk) against the per-member sweep on the mixed
+    definition: the same statuses, the good samples' metrics to the solver's accuracy
+    (~1e-8 m on lengths), the stroke failures at the same time to ~1e-5 s."""
+    per = run_sweep(make_spec(params, command, k_g=(K_G, 50.0, -1.0)), progress=False)
+    shared = run_sweep(make_spec(params, command, k_g=(K_G, 50.0, -1.0), shared_step=True),
+                       progress=False)  # fmt: skip
+    assert shared.column_names == per.column_names
+    np.testing.assert_array_equal(col(shared, "status"), col(per, "status"))
+    np.testing.assert_array_equal(col(shared, "hydraulics.beta_e"), col(per, "hydraulics.beta_e"))
+    ok = col(per, "status") == "ok"
+    assert ok.sum() == 5
+    for name in BUILTIN_METRICS:
+        a, b = col(shared, name)[ok], col(per, name)[ok]
+        tol = 1e-3 * np.abs(b).max() if name == "max_abs_dp" else 1e-7
+        np.testing.assert_allclose(a, b, rtol=0, atol=tol, err_msg=name)
+        assert np.all(np.isnan(col(shared, name)[~ok]))
+    stroke = col(per, "status") == "stroke limit exceeded"
+    dt = np.abs(col(shared, "t_end")[stroke] - col(per, "t_end")[stroke])
+    print("shared-step failure times differ by", dt.max(), "s")
+    assert dt.max() < 2e-5
+    # one shared step count per chunk, at least the finest good member's
+    assert np.all(col(shared, "n_steps")[ok] >= col(per, "n_steps")[ok].max() - 5)
+
+
+def test_shared_step_with_gradients_is_not_implemented(params, command):
+    with pytest.raises(SweepError, match="not implemented"):
+        make_spec(params, command, shared_step=True, gradients=True)
+
+
 def test_resume_after_interruption_gives_the_identical_file(tmp_path, base, params, command,
                                                             monkeypatch):
     spec = make_spec(params, command, n=10)  # 3 chunks

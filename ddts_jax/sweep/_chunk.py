@@ -1,4 +1,7 @@
-"""One chunk of a sweep: C parameter sets in one `jax.vmap`ped, jitted `simulate`.
+"""One chunk of a sweep: C parameter sets in one `jax.vmap`ped, jitted `simulate` (or, with
+`shared_step`, one `simulate_batch`, whose members share the steps: then a member's values
+depend on its chunk-mates within the tolerance, and the next paragraph holds only to that
+accuracy).
 
 The metrics are computed from the `Solution` channels inside the compiled function, so only
 a (C, n_metrics) array (and the optional, subsampled time histories) leaves it.  A member
@@ -22,6 +25,7 @@ import numpy as np
 
 from .._errors import ParameterError
 from .._params import set_value, validate_params
+from .._batch import simulate_batch
 from .._simulate import STATUS_OK, STATUS_SOLVER, STATUS_TEXT, simulate
 from ._spec import BUILTIN_METRICS, SweepSpec
 
@@ -68,7 +72,8 @@ def _compile_key(spec: SweepSpec) -> tuple:
     those share one compile."""
     return (
         spec.keys, float(spec.t1), float(spec.rate), float(spec.settle), float(spec.rtol),
-        int(spec.max_steps), spec.chunk, spec.gradient_names(), spec.history_stride,
+        int(spec.max_steps), spec.chunk, spec.shared_step, spec.gradient_names(),
+        spec.history_stride,
         spec.history_channels, tuple((name, id(f)) for name, f in spec.metrics.items()),
     )  # fmt: skip
 
@@ -88,18 +93,25 @@ def _chunk_function(spec: SweepSpec):
     stride = spec.history_stride
     adjoint = diffrax.ForwardMode() if grad_names else None
 
-    def solve(params, command, values):
+    def with_values(params, values):
         p = params
         for j, key in enumerate(keys):
             p = set_value(p, key, values[j])
+        return p
+
+    def metrics_of(p, sol):
+        m = _metrics(spec, p, sol)
+        for name, f in spec.metrics.items():
+            m[name] = jnp.asarray(f(sol), dtype=jnp.float64).reshape(())
+        return m
+
+    def solve(params, command, values):
+        p = with_values(params, values)
         sol = simulate(
             p, command, spec.t1, rate=spec.rate, rtol=spec.rtol, throw=False,
             max_steps=spec.max_steps, adjoint=adjoint,
         )  # fmt: skip
-        m = _metrics(spec, p, sol)
-        for name, f in spec.metrics.items():
-            m[name] = jnp.asarray(f(sol), dtype=jnp.float64).reshape(())
-        return sol, m
+        return sol, metrics_of(p, sol)
 
     def one(params, command, values):
         if grad_names:
@@ -112,6 +124,9 @@ def _chunk_function(spec: SweepSpec):
         else:
             sol, m = solve(params, command, values)
             jac = jnp.zeros((0, len(keys)))
+        return finish(sol, m, jac)
+
+    def finish(sol, m, jac):
         ok = sol.status == STATUS_OK
         code = jnp.where(
             (sol.status == STATUS_SOLVER) & (sol.result == diffrax.RESULTS.max_steps_reached),
@@ -130,7 +145,15 @@ def _chunk_function(spec: SweepSpec):
             out["history"] = jnp.concatenate(chans, axis=-1)
         return out
 
-    fn = _COMPILED[ck] = eqx.filter_jit(jax.vmap(one, in_axes=(None, None, 0)))
+    def shared(params, command, values):
+        ps = jax.vmap(with_values, in_axes=(None, 0))(params, values)
+        sol = simulate_batch(ps, command, spec.t1, rate=spec.rate, rtol=spec.rtol,
+                             max_steps=spec.max_steps)  # fmt: skip
+        jac = jnp.zeros((values.shape[0], 0, len(keys)))
+        return jax.vmap(lambda p, s, j: finish(s, metrics_of(p, s), j))(ps, sol, jac)
+
+    body = shared if spec.shared_step else jax.vmap(one, in_axes=(None, None, 0))
+    fn = _COMPILED[ck] = eqx.filter_jit(body)
     return fn
 
 

@@ -94,6 +94,10 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="sample rate of the metrics, Hz (default 1000)")
     p.add_argument("--chunk", metavar="C", type=_positive_int("--chunk"), default=32,
                    help="samples per vmapped batch (default 32)")
+    p.add_argument("--shared-step", action="store_true",
+                   help="solve each chunk as one system with a shared step size "
+                        "(simulate_batch): ~1.5x faster; values then depend on the chunk "
+                        "within the tolerance; not with --gradients")
     p.add_argument("--max-steps", metavar="K", type=_positive_int("--max-steps"), default=None,
                    help="solver step budget per sample (default 1500 t1 + 500)")
     p.add_argument("--gradients", action="store_true",
@@ -135,7 +139,8 @@ def _run(args: argparse.Namespace) -> int:
     command = load_command(args.command)
     spec = SweepSpec(
         params, command, args.t1, vary, n=args.n, sampler=args.sampler, seed=args.seed,
-        settle=args.settle, rate=args.rate, chunk=args.chunk, max_steps=args.max_steps,
+        settle=args.settle, rate=args.rate, chunk=args.chunk, shared_step=args.shared_step,
+        max_steps=args.max_steps,
         gradients=args.gradients, history_rate=args.history_rate,
         history_channels=tuple(c.strip() for c in args.history_channels.split(",") if c.strip()),
     )  # fmt: skip

@@ -139,6 +139,10 @@ class SweepSpec:
     - `settle`: the tracking-error metrics ignore t < settle (s).  `rate`: sample rate of
       the metrics (Hz).
     - `chunk`: samples per vmapped batch (the last batch is padded, so one compile serves all).
+    - `shared_step`: solve each chunk with `simulate_batch` (one step size shared by the
+      chunk's samples, about 1.5x the throughput) instead of `jax.vmap(simulate)`.  A
+      sample's values then depend on its chunk-mates within the tolerance, and a failure
+      time is located to about rtol seconds; not available with gradients.
     - `max_steps`: solver step budget per sample (default 1500 per simulated second + 500).
     - `gradients`: add d(metric)/d(key) for the smooth metrics, by forward-mode autodiff.
     - `metrics`: user metrics `{name: f(solution) -> scalar}` (jax-traceable, on one
@@ -157,6 +161,7 @@ class SweepSpec:
     settle: float = DEFAULT_SETTLE
     rate: float = DEFAULT_RATE
     chunk: int = DEFAULT_CHUNK
+    shared_step: bool = False
     max_steps: int | None = None
     rtol: float = 1e-6
     gradients: bool = False
@@ -200,6 +205,7 @@ class SweepSpec:
                 or self.chunk < 1:  # fmt: skip
             raise SweepError(f"--chunk must be a positive integer, got {self.chunk!r}")
         set_("chunk", int(self.chunk))
+        set_("shared_step", bool(self.shared_step))
         if self.max_steps is None:
             set_("max_steps", int(math.ceil(1500 * self.t1)) + 500)
         elif self.max_steps < 1:
@@ -212,6 +218,9 @@ class SweepSpec:
         for name in self.gradient_metrics:
             if name not in self.metrics and name not in SMOOTH_METRICS:
                 raise SweepError(f"gradient metric {name!r} is neither smooth built-in nor user")
+        if self.shared_step and self.gradient_names():
+            raise SweepError("--shared-step with --gradients is not implemented (the gradients "
+                             "are per-sample forward-mode derivatives of vmap(simulate))")
         if self.history_rate is not None:
             hr = self.history_rate
             if not (math.isfinite(hr) and hr > 0):
@@ -294,6 +303,7 @@ class SweepSpec:
             "settle": float(self.settle),
             "rate": float(self.rate),
             "chunk": self.chunk,
+            "shared_step": self.shared_step,
             "max_steps": int(self.max_steps),
             "rtol": float(self.rtol),
             "metrics": [_fn_name(f) for f in self.metrics.items()],
