@@ -243,3 +243,36 @@ def test_spawned_process_and_dask_give_the_same_rows(base, params, command, monk
     monkeypatch.undo()
     dask = run_sweep(spec, progress=False, engine="dask", workers=2)
     assert dask.equals(here)
+
+
+def _affinity(_):
+    import os
+
+    return sorted(os.sched_getaffinity(0))
+
+
+def test_worker_processes_are_pinned_one_per_core():
+    """`--workers K` with K <= cores: each spawned worker runs on a core of its own."""
+    import os
+
+    from ddts_jax.sweep import _engines
+
+    cores = sorted(os.sched_getaffinity(0))
+    if len(cores) < 2:
+        pytest.skip("needs two cores")
+    pool = _engines.ProcessPool("pin-test", b"", 2)
+    pool.open()
+    try:
+        # one task per worker: each blocks briefly so that both workers take one
+        got = list(pool.pool.map(_affinity_after_pause, [0, 1]))
+    finally:
+        pool.pool.shutdown()
+    assert all(len(a) == 1 for a in got), got
+    assert {a[0] for a in got} == set(cores[:2]), got
+
+
+def _affinity_after_pause(_):
+    import time
+
+    time.sleep(0.5)
+    return _affinity(_)

@@ -23,9 +23,22 @@ WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_thre
 SCHEDULER_TIMEOUT = 5.0  # s to reach an existing Dask scheduler
 
 
-def _init_worker(xla_flags: str) -> None:
+def _init_worker(xla_flags: str, counter=None, cores: Sequence[int] = ()) -> None:
+    """Before JAX starts in a spawned worker: one XLA thread, and (when there are at least
+    as many cores as workers) the worker pinned to a core of its own.  XLA's CPU runtime
+    sizes its thread pool by the cores it may use and hands work between those threads
+    inside every solver step; one process per core without the hand-offs measured up to 3x
+    the throughput of unpinned workers (benchmarks/README.md)."""
     if xla_flags:
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + xla_flags).strip()
+    if counter is not None and cores:
+        with counter.get_lock():
+            k = counter.value
+            counter.value += 1
+        try:
+            os.sched_setaffinity(0, {cores[k % len(cores)]})
+        except (AttributeError, OSError):  # not Linux, or not allowed: run unpinned
+            pass
 
 
 class InProcess:
@@ -57,12 +70,19 @@ class ProcessPool:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
+        ctx = multiprocessing.get_context("spawn")
+        try:
+            cores = sorted(os.sched_getaffinity(0))
+        except AttributeError:  # not Linux
+            cores = []
+        pin = len(cores) >= self.workers
         self.pool = ProcessPoolExecutor(
             max_workers=self.workers,
-            mp_context=multiprocessing.get_context("spawn"),
+            mp_context=ctx,
             initializer=_init_worker,
-            initargs=(WORKER_XLA_FLAGS,),
-        )
+            initargs=(WORKER_XLA_FLAGS, ctx.Value("i", 0) if pin else None,
+                      tuple(cores) if pin else ()),
+        )  # fmt: skip
 
     def map(self, pending):
         from concurrent.futures import as_completed
