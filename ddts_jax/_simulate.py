@@ -105,6 +105,21 @@ def stroke_margin(params: Params, y: State) -> Array:
     return jnp.min(jnp.minimum(l_p - act.l_0, act.l_0 + act.l_pm - l_p))
 
 
+def _nan_field(t, y: State, args) -> State:
+    return jax.tree.map(lambda x: jnp.full_like(x, jnp.nan), y)
+
+
+@jax.custom_jvp
+def _field_own_computation(t, y: State, args) -> State:
+    """`vector_field`, evaluated as a separate XLA computation (see `_solve`)."""
+    return jax.lax.cond(jnp.isfinite(t), vector_field, _nan_field, t, y, args)
+
+
+@_field_own_computation.defjvp
+def _field_own_computation_jvp(primals, tangents):
+    return jax.jvp(vector_field, primals, tangents)
+
+
 @eqx.filter_jit
 def _solve(
     params: Params,
@@ -129,7 +144,15 @@ def _solve(
         return State.from_flat(yh * scale)
 
     def scaled_field(t, yh, args):
-        return vector_field(t, unscale(yh), args).to_flat() / scale
+        # The vector field runs as its own XLA computation, a branch of a `cond` that is
+        # taken for every finite t (the other branch gives NaN, as the field itself would):
+        # all its buffers are then State leaves of <= 512 bytes, which XLA's CPU runtime
+        # executes kernel after kernel on the calling thread, instead of scheduling them
+        # across its thread pool as it does for computations with larger buffers (the
+        # 720-byte flat state).  12-15 % off a single trajectory (benchmarks/README.md); under
+        # vmap the predicate is batched, the cond becomes a select and changes nothing.
+        # Derivatives use the plain field (the transposed cond made jax.grad 25 % slower).
+        return _field_own_computation(t, unscale(yh), args).to_flat() / scale
 
     # (diffrax calls event functions with keywords t, y, args)
     def stroke(t, y, args, **kwargs):  # real-valued: the root finder locates the crossing

@@ -381,3 +381,24 @@ def test_fixed_step_option(params, command):
     np.testing.assert_allclose(np.asarray(fixed.l_p), np.asarray(adaptive.l_p), rtol=0, atol=1e-7)
     with pytest.raises(ValueError, match="dt must be positive"):
         ddts_jax.simulate(params, command, 0.3, dt=0.0)
+
+
+def test_field_as_own_computation_equals_vector_field(params, command, y0):
+    """`simulate` evaluates the field through a cond (a separate XLA computation, for
+    speed) with the plain field's derivative rule: same values, same JVP, NaN for t = NaN."""
+    from ddts_jax._simulate import _field_own_computation
+
+    rng = np.random.default_rng(3)
+    y = jax.tree.map(lambda x: x * (1 + 1e-3 * rng.standard_normal(x.shape)), y0)
+    args = (params, command)
+    a = jax.jit(_field_own_computation)(0.37, y, args)
+    b = jax.jit(ddts_jax.vector_field)(0.37, y, args)
+    for u, v in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_allclose(u, v, rtol=1e-13, atol=0)
+    dy = jax.tree.map(lambda x: 1e-4 * jnp.ones_like(x), y)
+    _, ja = jax.jvp(lambda s: _field_own_computation(0.37, s, args), (y,), (dy,))
+    _, jb = jax.jvp(lambda s: ddts_jax.vector_field(0.37, s, args), (y,), (dy,))
+    for u, v in zip(jax.tree.leaves(ja), jax.tree.leaves(jb), strict=True):
+        np.testing.assert_allclose(u, v, rtol=1e-12, atol=0)
+    nan = _field_own_computation(jnp.nan, y, args)
+    assert all(np.all(np.isnan(np.asarray(x))) for x in jax.tree.leaves(nan))
