@@ -44,6 +44,9 @@ from ._simulate import (
 from ._state import N_STATES, State
 from ._vector_field import vector_field
 
+#: members per shared solve (`simulate_batch(chunk=...)`)
+DEFAULT_CHUNK = 64
+
 
 def _batch_size(params: Params) -> int:
     leaves = jax.tree.leaves(eqx.filter(params, eqx.is_array))
@@ -64,8 +67,60 @@ def _worst_member_rms(scaled_error):
     return jnp.sqrt(jnp.max(jnp.where(jnp.isfinite(ms), ms, 0.0)))
 
 
+def _chunk_plan(B: int, chunk: int | None) -> tuple[int, int]:
+    """(number of chunks, members per chunk): as few chunks of at most `chunk` members as
+    possible, balanced (the last is padded with copies of the last member)."""
+    if chunk is None or chunk >= B:
+        return 1, B
+    n = -(-B // chunk)
+    return n, -(-B // n)
+
+
+def _split(tree, B: int, n: int, c: int):
+    """Leaves with leading axis B -> (n, c, ...), padding with the last member."""
+
+    def one(x):
+        if n * c > B:
+            x = jnp.concatenate([x, jnp.repeat(x[-1:], n * c - B, axis=0)])
+        return x.reshape((n, c) + x.shape[1:])
+
+    return jax.tree.map(one, tree)
+
+
 @eqx.filter_jit
 def _solve_batch(
+    params: Params,
+    command: AbstractCommand,
+    batched_command: bool,
+    y0: State,
+    ts,
+    solver: diffrax.AbstractSolver,
+    rtol: float,
+    atol: float,
+    max_steps: int | None,
+    adjoint: diffrax.AbstractAdjoint,
+    progress: bool,
+    dt0: float | None,
+    chunk: int | None,
+) -> Solution:
+    B = y0.p1.shape[0]
+    n, c = _chunk_plan(B, chunk)
+    solve = lambda p, cmd, y: _solve_one_batch(  # noqa: E731
+        p, cmd, batched_command, y, ts, solver, rtol, atol, max_steps, adjoint, progress, dt0)
+    if n == 1:
+        return solve(params, command, y0)
+    # Chunks one after another (lax.map): each chunk's arrays stay in cache, and a stiff or
+    # failing member shares its small steps with its chunk only.
+    ps, ys = _split(params, B, n, c), _split(y0, B, n, c)
+    if batched_command:
+        cs = _split(command, B, n, c)
+        out = jax.lax.map(lambda a: solve(*a), (ps, cs, ys))
+    else:
+        out = jax.lax.map(lambda a: solve(a[0], command, a[1]), (ps, ys))
+    return jax.tree.map(lambda x: x.reshape((n * c,) + x.shape[2:])[:B], out)
+
+
+def _solve_one_batch(
     params: Params,
     command: AbstractCommand,
     batched_command: bool,
@@ -173,6 +228,7 @@ def simulate_batch(
     adjoint: diffrax.AbstractAdjoint | None = None,
     progress: bool = False,
     dt0: float | None = None,
+    chunk: int | None = DEFAULT_CHUNK,
 ) -> Solution:
     """Simulate B facilities together, with one shared adaptive step (see module docs).
 
@@ -191,6 +247,11 @@ def simulate_batch(
       `dt0`: as for `simulate`.  The tolerance holds for every member (the step is accepted
       only when the worst member's error norm is <= 1).  `max_steps` counts the shared
       steps.
+    - `chunk`: members per shared solve (default 64).  A larger batch is split into
+      balanced chunks solved one after another: each chunk's arrays stay in the caches
+      (B = 1024 on one core: 190 sim-s/s in one solve, 228-239 in chunks of 32-64), and
+      members share steps (and a failing member's small steps) within their chunk only.
+      `None`: the whole batch in one solve.
 
     **Returns:** a `Solution` whose fields carry the leading batch axis (as from
     `jax.vmap(simulate)`): `status`, `t_end`, `valid` per member; `stats` are the shared
@@ -207,6 +268,8 @@ def simulate_batch(
         raise ValueError(f"t1 must be greater than t0, got t0={t0}, t1={t1}")
     if not rate > 0:
         raise ValueError(f"rate must be positive, got {rate}")
+    if chunk is not None and not (isinstance(chunk, int) and chunk >= 1):
+        raise ValueError(f"chunk must be a positive integer or None, got {chunk!r}")
     B = _batch_size(params)
     ts = jnp.asarray(sample_times(float(t0), float(t1), float(rate)))
     cax = 0 if batched_command else None
@@ -228,5 +291,6 @@ def simulate_batch(
         diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
         bool(progress),
         dt0,
+        chunk,
     )
 

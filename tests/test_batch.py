@@ -117,6 +117,24 @@ def test_failures_stay_in_their_member(params, command, failing_batch, stroke_lp
         assert float(jnp.max(jnp.abs(ref.l_p - sol.l_p[i]))) < L_TOL
 
 
+def test_chunks_give_the_same_members(command, failing_batch):
+    """chunk=2 splits the five members into three shared solves (the last padded): the same
+    statuses and, within the tolerance, the same trajectories as one solve; the healthy
+    members no longer share a solve with the stroke failure."""
+    ps, y0, whole = failing_batch
+    chunked = simulate_batch(ps, command, T, y0=y0, chunk=2)
+    np.testing.assert_array_equal(np.asarray(chunked.status), np.asarray(whole.status))
+    assert chunked.l_p.shape == whole.l_p.shape
+    np.testing.assert_array_equal(np.asarray(chunked.valid), np.asarray(whole.valid))
+    ok = np.asarray(whole.valid)
+    assert np.abs(np.asarray(chunked.l_p - whole.l_p))[ok].max() < L_TOL
+    assert abs(float(chunked.t_end[1]) - float(whole.t_end[1])) < 2e-5
+    steps = np.asarray(chunked.stats["num_steps"])
+    assert steps[0] == steps[1] and steps[2] == steps[3] and steps[0] != steps[2]
+    with pytest.raises(ValueError, match="chunk must be a positive integer"):
+        simulate_batch(ps, command, T, chunk=0)
+
+
 def test_simulate_reports_a_start_outside_the_stroke(params, command):
     """(A diffrax event fires on a sign change only; `simulate` checks the start itself.)"""
     p = ddts_jax.set_value(params, "actuator.l_pm", 0.6)  # legs start at 2.802 > 2.2 + 0.6
