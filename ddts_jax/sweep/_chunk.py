@@ -23,9 +23,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._batch import simulate_batch
 from .._errors import ParameterError
 from .._params import set_value, validate_params
-from .._batch import simulate_batch
 from .._simulate import STATUS_OK, STATUS_SOLVER, STATUS_TEXT, simulate
 from ._spec import BUILTIN_METRICS, SweepSpec
 
