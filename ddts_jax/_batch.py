@@ -31,12 +31,14 @@ from ._equilibrium import initial_state
 from ._params import Params
 from ._simulate import (
     DEFAULT_MAX_STEPS,
+    STATS_KEYS,
     STATUS_NONFINITE,
     STATUS_OK,
     STATUS_SOLVER,
     STATUS_STROKE,
     Solution,
     _outputs,
+    _solution,
     default_solver,
     sample_times,
     stroke_margin,
@@ -179,7 +181,7 @@ def _solve_one_batch(
         failed,
         jnp.where(outside, STATUS_STROKE, STATUS_NONFINITE),
         jnp.where(solver_ok, STATUS_OK, STATUS_SOLVER),
-    ).astype(jnp.int32)
+    )
     valid = ts[None, :] <= t_end[:, None]  # (B, T)
     ys_flat = jnp.swapaxes(sol.ys[0][:, :, :N_STATES], 0, 1)  # (B, T, 90)
     ys = State.from_flat(jnp.where(valid[..., None], ys_flat, jnp.nan) * scale)
@@ -187,29 +189,14 @@ def _solve_one_batch(
     def outputs(p, c, y):
         return jax.vmap(lambda t, yt: _outputs(p, c, t, yt))(ts, y)
 
-    l_p, ldot_p, cmd_pose, l_c = jax.vmap(outputs, in_axes=(0, cax, 0))(params, command, ys)
     result = jax.vmap(
         lambda f: diffrax.RESULTS.where(f, diffrax.RESULTS.event_occurred, sol.result)
     )(failed)
-    stats = {k: jnp.broadcast_to(sol.stats[k], (B,))
-             for k in ("num_steps", "num_accepted_steps", "num_rejected_steps")}  # fmt: skip
-    return Solution(
-        t=jnp.broadcast_to(ts, (B,) + ts.shape),
-        pose=ys.pose,
-        cmd_pose=cmd_pose,
-        l_p=l_p,
-        ldot_p=ldot_p,
-        l_c=l_c,
-        p1=ys.p1,
-        p2=ys.p2,
-        dp=ys.p1 - ys.p2,
-        state=ys,
-        valid=valid,
-        status=status,
-        t_end=t_end,
-        result=result,
-        stats=stats,
-    )
+    return _solution(
+        jnp.broadcast_to(ts, (B,) + ts.shape), ys,
+        jax.vmap(outputs, in_axes=(0, cax, 0))(params, command, ys), valid, status, t_end,
+        result, {k: jnp.broadcast_to(sol.stats[k], (B,)) for k in STATS_KEYS},
+    )  # fmt: skip
 
 
 def simulate_batch(
@@ -233,7 +220,7 @@ def simulate_batch(
     """Simulate B facilities together, with one shared adaptive step (see module docs).
 
     The batched counterpart of `jax.vmap(simulate)` for Monte-Carlo work on the CPU: the
-    same model, solver and tolerances, about 1.5x its throughput on one core
+    same model, solver and tolerances, 1.4-1.6x its throughput on one core
     (`benchmarks/README.md`).
 
     **Arguments:**

@@ -31,6 +31,8 @@ STATUS_TEXT = {
 }
 
 DEFAULT_MAX_STEPS = 100_000
+#: the diffrax statistics kept in `Solution.stats`
+STATS_KEYS = ("num_steps", "num_accepted_steps", "num_rejected_steps")
 
 
 class Solution(eqx.Module):
@@ -149,7 +151,8 @@ def _solve(
         # all its buffers are then State leaves of <= 512 bytes, which XLA's CPU runtime
         # executes kernel after kernel on the calling thread, instead of scheduling them
         # across its thread pool as it does for computations with larger buffers (the
-        # 720-byte flat state).  12-15 % off a single trajectory (benchmarks/README.md); under
+        # 720-byte flat state).  About 20 % off a single trajectory, 13 % in a process pinned
+        # to one core (benchmarks/README.md); under
         # vmap the predicate is batched, the cond becomes a select and changes nothing.
         # Derivatives use the plain field (the transposed cond made jax.grad 25 % slower).
         return _field_own_computation(t, unscale(yh), args).to_flat() / scale
@@ -198,6 +201,14 @@ def _solve(
         jnp.where(nonfinite_hit & ~outside0, STATUS_NONFINITE, STATUS_STROKE),
         jnp.where(sol.result == diffrax.RESULTS.successful, STATUS_OK, STATUS_SOLVER),
     )
+    return _solution(ts, ys, (l_p, ldot_p, cmd_pose, l_c), valid, status, t_end, sol.result,
+                     {k: sol.stats[k] for k in STATS_KEYS})  # fmt: skip
+
+
+def _solution(ts, ys: State, outputs, valid, status, t_end, result, stats) -> Solution:
+    """A `Solution` from the sampled states, the `_outputs` channels and the status (shared
+    by `simulate` and `simulate_batch`; fields may carry a leading batch axis)."""
+    l_p, ldot_p, cmd_pose, l_c = outputs
     return Solution(
         t=ts,
         pose=ys.pose,
@@ -212,8 +223,8 @@ def _solve(
         valid=valid,
         status=status.astype(jnp.int32),
         t_end=t_end,
-        result=sol.result,
-        stats={k: sol.stats[k] for k in ("num_steps", "num_accepted_steps", "num_rejected_steps")},
+        result=result,
+        stats=stats,
     )
 
 
