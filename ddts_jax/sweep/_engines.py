@@ -27,8 +27,8 @@ def _init_worker(xla_flags: str, counter=None, cores: Sequence[int] = ()) -> Non
     """Before JAX starts in a spawned worker: one XLA thread, and (when there are at least
     as many cores as workers) the worker pinned to a core of its own.  XLA's CPU runtime
     sizes its thread pool by the cores it may use and hands work between those threads
-    inside every solver step; one process per core without the hand-offs measured up to 3x
-    the throughput of unpinned workers (benchmarks/README.md)."""
+    inside every solver step; two pinned single-thread processes measured up to 3x the
+    throughput of one process using every core (benchmarks/README.md)."""
     if xla_flags:
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + xla_flags).strip()
     if counter is not None and cores:
