@@ -33,6 +33,7 @@ import argparse
 import datetime
 import json
 import os
+os.environ.setdefault("JAX_ENABLE_X64", "1")  # ddts_jax needs float64 (subprocesses inherit it)
 import platform
 import queue
 import statistics

@@ -5,6 +5,8 @@ length error against a tight reference (Dopri8, rtol 1e-12), its steps and its w
 after compilation (median of repeats).  Writes benchmarks/solver_choice.json.
 """
 
+import os
+os.environ.setdefault("JAX_ENABLE_X64", "1")  # ddts_jax needs float64 (subprocesses inherit it)
 import json
 import statistics
 import time

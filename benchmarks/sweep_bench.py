@@ -17,6 +17,7 @@ Writes benchmarks/sweep_results.json.
 import argparse
 import json
 import os
+os.environ.setdefault("JAX_ENABLE_X64", "1")  # ddts_jax needs float64 (subprocesses inherit it)
 import platform
 import resource
 import subprocess

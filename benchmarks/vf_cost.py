@@ -1,6 +1,8 @@
 """Cost of one vector-field evaluation inside a compiled loop, single and batched, and the
 number of kernels (fusions) XLA makes of it.  `python benchmarks/vf_cost.py`."""
 
+import os
+os.environ.setdefault("JAX_ENABLE_X64", "1")  # ddts_jax needs float64 (subprocesses inherit it)
 import re
 import time
 

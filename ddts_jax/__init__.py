@@ -1,60 +1,125 @@
 """ddts_jax: a differentiable, vectorised JAX simulator of the 1974 NASA/Boeing Dynamic
 Docking Test System (DDTS) active table (NASA-CR-140288).
 
-The model needs double precision (pressures ~1e6 Pa next to lengths ~1e-6 m), so importing
-ddts_jax turns on JAX's 64-bit mode (`jax_enable_x64`); every array it creates is float64.
+The model needs double precision (pressures ~1e6 Pa next to lengths ~1e-6 m).  Importing
+ddts_jax changes no global setting: turn on JAX's 64-bit mode yourself, before creating any
+array::
+
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import ddts_jax as ddts
+
+Loading parameters or commands without it raises an error that says so.  (The `ddts`
+command line turns it on for its own process.)
+
+The public names below are imported on first use (PEP 562), so `import ddts_jax` is cheap
+and the heavy parts (sweeps, identification, analysis, Parquet, plotting) load only when a
+program uses them.
 """
 
-import jax as _jax
+from __future__ import annotations
 
-_jax.config.update("jax_enable_x64", True)
-
-from ._commands import (  # noqa: E402
-    AbstractCommand as AbstractCommand,
-    ConstantVelocityCommand as ConstantVelocityCommand,
-    ExternalLoad as ExternalLoad,
-    POSE_NAMES as POSE_NAMES,
-    SineCommand as SineCommand,
-    StaticCommand as StaticCommand,
-    TableCommand as TableCommand,
-)
-from ._equilibrium import initial_state as initial_state  # noqa: E402
-from ._errors import (  # noqa: E402
-    InputError as InputError,
-    ParameterError as ParameterError,
-    SimulationError as SimulationError,
-)
-from ._kinematics import actuator_lengths as actuator_lengths  # noqa: E402
-from ._params import (  # noqa: E402
-    Params as Params,
-    get_value as get_value,
-    numeric_keys as numeric_keys,
-    set_value as set_value,
-    validate_params as validate_params,
-)
-from ._simulate import Solution as Solution, simulate as simulate  # noqa: E402
-from ._batch import simulate_batch as simulate_batch  # noqa: E402
-from ._state import State as State  # noqa: E402
-from ._vector_field import vector_field as vector_field  # noqa: E402
-from .io import (  # noqa: E402
-    load_command as load_command,
-    load_params as load_params,
-    save_command as save_command,
-    save_params as save_params,
-)
-from .sweep import SweepSpec as SweepSpec, run_sweep as run_sweep  # noqa: E402
-from .analysis import (  # noqa: E402
-    frequency_response as frequency_response,
-    linearize as linearize,
-    modes as modes,
-    workspace as workspace,
-)
-# (the fitting function is re-exported as `identify_parameters`, so that `ddts_jax.identify`
-# stays the subpackage)
-from .identify import (  # noqa: E402
-    IdentifyResult as IdentifyResult,
-    identify as identify_parameters,  # noqa: F401
-    load_log as load_log,
-)
+import importlib
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
+
+#: public name -> (module, attribute)
+_EXPORTS: dict[str, tuple[str, str]] = {
+    "AbstractCommand": ("._commands", "AbstractCommand"),
+    "ConstantVelocityCommand": ("._commands", "ConstantVelocityCommand"),
+    "ExternalLoad": ("._commands", "ExternalLoad"),
+    "POSE_NAMES": ("._schema", "POSE_NAMES"),
+    "SineCommand": ("._commands", "SineCommand"),
+    "StaticCommand": ("._commands", "StaticCommand"),
+    "TableCommand": ("._commands", "TableCommand"),
+    "initial_state": ("._equilibrium", "initial_state"),
+    "InputError": ("._errors", "InputError"),
+    "ParameterError": ("._errors", "ParameterError"),
+    "SimulationError": ("._errors", "SimulationError"),
+    "actuator_lengths": ("._kinematics", "actuator_lengths"),
+    "Params": ("._params", "Params"),
+    "get_value": ("._params", "get_value"),
+    "numeric_keys": ("._schema", "numeric_keys"),
+    "set_value": ("._params", "set_value"),
+    "validate_params": ("._params", "validate_params"),
+    "Solution": ("._simulate", "Solution"),
+    "simulate": ("._simulate", "simulate"),
+    "simulate_batch": ("._batch", "simulate_batch"),
+    "State": ("._state", "State"),
+    "vector_field": ("._vector_field", "vector_field"),
+    "load_command": (".io", "load_command"),
+    "load_params": (".io", "load_params"),
+    "save_command": (".io", "save_command"),
+    "save_params": (".io", "save_params"),
+    "SweepSpec": (".sweep", "SweepSpec"),
+    "run_sweep": (".sweep", "run_sweep"),
+    "frequency_response": (".analysis", "frequency_response"),
+    "linearize": (".analysis", "linearize"),
+    "modes": (".analysis", "modes"),
+    "workspace": (".analysis", "workspace"),
+    # the fitting function is `identify_parameters`, so that `ddts_jax.identify` stays the
+    # subpackage
+    "IdentifyResult": (".identify", "IdentifyResult"),
+    "identify_parameters": (".identify", "identify"),
+    "load_log": (".identify", "load_log"),
+}
+
+#: subpackages and modules reachable as attributes (`ddts_jax.sweep.summary`, ...)
+_SUBMODULES = ("analysis", "cli", "drive", "identify", "io", "plots", "sweep")
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _SUBMODULES:
+        return importlib.import_module(f".{name}", __name__)
+    try:
+        module, attr = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module 'ddts_jax' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module, __name__), attr)
+    globals()[name] = value  # later look-ups skip __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS) | set(_SUBMODULES))
+
+
+if TYPE_CHECKING:  # for type checkers and IDEs: the same names, imported eagerly
+    from ._batch import simulate_batch as simulate_batch
+    from ._commands import AbstractCommand as AbstractCommand
+    from ._commands import ConstantVelocityCommand as ConstantVelocityCommand
+    from ._commands import ExternalLoad as ExternalLoad
+    from ._commands import SineCommand as SineCommand
+    from ._commands import StaticCommand as StaticCommand
+    from ._commands import TableCommand as TableCommand
+    from ._equilibrium import initial_state as initial_state
+    from ._errors import InputError as InputError
+    from ._errors import ParameterError as ParameterError
+    from ._errors import SimulationError as SimulationError
+    from ._kinematics import actuator_lengths as actuator_lengths
+    from ._params import Params as Params
+    from ._params import get_value as get_value
+    from ._params import set_value as set_value
+    from ._params import validate_params as validate_params
+    from ._schema import POSE_NAMES as POSE_NAMES
+    from ._schema import numeric_keys as numeric_keys
+    from ._simulate import Solution as Solution
+    from ._simulate import simulate as simulate
+    from ._state import State as State
+    from ._vector_field import vector_field as vector_field
+    from .analysis import frequency_response as frequency_response
+    from .analysis import linearize as linearize
+    from .analysis import modes as modes
+    from .analysis import workspace as workspace
+    from .identify import IdentifyResult as IdentifyResult
+    from .identify import identify as identify_parameters  # noqa: F401
+    from .identify import load_log as load_log
+    from .io import load_command as load_command
+    from .io import load_params as load_params
+    from .io import save_command as save_command
+    from .io import save_params as save_params
+    from .sweep import SweepSpec as SweepSpec
+    from .sweep import run_sweep as run_sweep

@@ -15,12 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from ._errors import ParameterError
-
 Pose = Float[Array, "6"]
 
 #: pose component names, in state order.
-POSE_NAMES = ("x_I", "y_I", "z_I", "theta", "psi", "phi")
+from ._schema import POSE_NAMES as POSE_NAMES  # noqa: E402
 
 
 def _f(x) -> Array:
@@ -157,16 +155,3 @@ def command_type_name(command: AbstractCommand) -> str:
         if isinstance(command, cls):
             return name
     raise ValueError(f"unknown command class {type(command).__name__}")
-
-
-def check_table_samples(source: str, t: np.ndarray, poses: np.ndarray) -> None:
-    """File-boundary checks for a tabulated command (raises `ParameterError`)."""
-    if t.size < 4:
-        raise ParameterError(source, "t", t.size, "a tabulated command needs at least 4 rows")
-    bad = np.flatnonzero(~(np.diff(t) > 0))
-    if bad.size:
-        i = int(bad[0]) + 1
-        raise ParameterError(source, f"t (row {i + 1})", float(t[i]),
-                             "time must be strictly increasing")  # fmt: skip
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(poses))):
-        raise ParameterError(source, "pose", None, "non-finite value in the table")

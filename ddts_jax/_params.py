@@ -8,7 +8,6 @@ the structure and the physical validity rules.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import equinox as eqx
@@ -16,7 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._errors import ParameterError
+from . import _schema
+from ._schema import MODEL_CHOICES as MODEL_CHOICES
+from ._schema import numeric_keys as numeric_keys
 
 Scalar = Float[Array, ""]
 
@@ -93,6 +94,7 @@ class Hydraulics(eqx.Module):
     V_02: Scalar
     K_c: Scalar
     C_p: Scalar
+    p_s: Scalar | None = None  # optional supply pressure (not in the model's equations)
 
 
 class Friction(eqx.Module):
@@ -149,49 +151,21 @@ SECTIONS: dict[str, type[eqx.Module]] = {
     "servo": Servo,
 }
 
-#: shapes of the non-scalar numeric keys.
-SHAPES: dict[str, tuple[int, ...]] = {
-    "geometry.r_a": (6, 3),
-    "geometry.y_f": (6,),
-    "geometry.z_f": (6,),
-}
-
-MODEL_CHOICES: dict[str, tuple[Any, ...]] = {
-    "bending": (True, False),
-    "velocity_terms": ("seed", "full"),
-    "hp_form": ("consistent", "seed_literal"),
-}
-
 
 def section_keys(section: str) -> list[str]:
-    """Key names of one section, in declaration order."""
-    return [f.name for f in dataclasses.fields(SECTIONS[section])]
-
-
-def numeric_keys() -> list[str]:
-    """All dotted numeric keys, e.g. `"hydraulics.beta_e"`."""
-    return [f"{s}.{k}" for s in SECTIONS if s != "model" for k in section_keys(s)]
-
-
-def _split(key: str) -> tuple[str, str]:
-    try:
-        section, name = key.split(".")
-    except ValueError:
-        raise KeyError(f"parameter key {key!r} is not of the form 'section.key'") from None
-    if section not in SECTIONS or section == "model" or name not in section_keys(section):
-        raise KeyError(f"unknown parameter key {key!r}")
-    return section, name
+    """Key names of one section, in file order (the optional ones excluded)."""
+    return list(_schema.MODEL_KEYS if section == "model" else _schema.NUMERIC_KEYS[section])
 
 
 def get_value(params: Params, key: str) -> Array:
     """The value of a dotted numeric key (`"hydraulics.beta_e"`)."""
-    section, name = _split(key)
+    section, name = _schema.split_key(key)
     return getattr(getattr(params, section), name)
 
 
 def set_value(params: Params, key: str, value: Any) -> Params:
     """A copy of `params` with one dotted numeric key replaced (works under `jit`/`grad`)."""
-    section, name = _split(key)
+    section, name = _schema.split_key(key)
     old = get_value(params, key)
     new = jnp.asarray(value, dtype=jnp.float64)
     if new.shape != old.shape:
@@ -200,78 +174,17 @@ def set_value(params: Params, key: str, value: Any) -> Params:
 
 
 def params_from_dict(data: dict[str, dict[str, Any]], source: str = "<dict>") -> Params:
-    """Build and validate `Params` from a nested `{section: {key: value}}` mapping.
-
-    Raises `ParameterError` (naming `source`, the key and the value) for an unknown or
-    missing section or key, a wrong type or shape, a non-finite or physically impossible
-    value, or an unknown model option.
-    """
-    if not isinstance(data, dict):
-        raise ParameterError(source, None, data, "expected a table of sections")
-    for section in data:
-        if section not in SECTIONS:
-            raise ParameterError(source, section, None, f"unknown section [{section}]")
-    built: dict[str, Any] = {}
+    """Build `Params` from a nested `{section: {key: value}}` mapping, checked by
+    `_schema.check_params_dict` (raises `ParameterError` naming `source`, key and value)."""
+    require_float64()
+    checked = _schema.check_params_dict(data, source)
+    built = {}
     for section, cls in SECTIONS.items():
-        if section not in data:
-            raise ParameterError(source, section, None, f"missing section [{section}]")
-        table = data[section]
-        if not isinstance(table, dict):
-            raise ParameterError(source, section, table, "expected a table")
-        keys = section_keys(section)
-        for key in table:
-            if key not in keys:
-                raise ParameterError(source, f"{section}.{key}", table[key], "unknown key")
-        values = {}
-        for key in keys:
-            dotted = f"{section}.{key}"
-            if key not in table:
-                raise ParameterError(source, dotted, None, "missing key")
-            raw = table[key]
-            if section == "model":
-                if raw not in MODEL_CHOICES[key] or type(raw) is not type(MODEL_CHOICES[key][0]):
-                    choices = ", ".join(repr(c) for c in MODEL_CHOICES[key])
-                    raise ParameterError(source, dotted, raw, f"must be one of {choices}")
-                values[key] = raw
-            else:
-                values[key] = _f(_numeric(source, dotted, raw, SHAPES.get(dotted, ())))
+        values = checked[section]
+        if section != "model":
+            values = {k: _f(v) for k, v in values.items()}
         built[section] = cls(**values)
-    params = Params(**built)
-    validate_params(params, source)
-    return params
-
-
-def _numeric(source: str, key: str, raw: Any, shape: tuple[int, ...]) -> np.ndarray:
-    def bad(what: str) -> ParameterError:
-        return ParameterError(source, key, raw, what)
-
-    def is_number(x: Any) -> bool:
-        return isinstance(x, (int, float)) and not isinstance(x, bool)
-
-    if shape == ():
-        if not is_number(raw):
-            return _raise(bad("expected a number"))
-        arr = np.asarray(float(raw))
-    else:
-        try:
-            arr = np.asarray(raw, dtype=object)
-        except Exception:  # ragged nesting
-            return _raise(bad(f"expected an array of shape {shape}"))
-        if arr.shape != shape:
-            got = "ragged" if arr.dtype == object and arr.ndim < len(shape) else arr.shape
-            return _raise(bad(f"expected an array of shape {shape}, got shape {got}"))
-        for index in np.ndindex(arr.shape):
-            if not is_number(arr[index]):
-                where = f"{key}[{']['.join(str(i) for i in index)}]"
-                raise ParameterError(source, where, arr[index], "expected a number")
-        arr = arr.astype(np.float64)
-    if not np.all(np.isfinite(arr)):
-        return _raise(bad("must be finite"))
-    return arr
-
-
-def _raise(err: Exception):
-    raise err
+    return Params(**built)
 
 
 def params_to_dict(params: Params) -> dict[str, dict[str, Any]]:
@@ -280,8 +193,11 @@ def params_to_dict(params: Params) -> dict[str, dict[str, Any]]:
     for section in SECTIONS:
         module = getattr(params, section)
         out[section] = {}
-        for key in section_keys(section):
+        keys = section_keys(section) + list(_schema.OPTIONAL_KEYS.get(section, {}))
+        for key in keys:
             value = getattr(module, key)
+            if value is None:
+                continue
             if section != "model":
                 value = np.asarray(value, dtype=np.float64).tolist()
             out[section][key] = value
@@ -289,66 +205,18 @@ def params_to_dict(params: Params) -> dict[str, dict[str, Any]]:
 
 
 def validate_params(params: Params, source: str = "<params>") -> None:
-    """Check that concrete parameter values are physically possible.
+    """Check that concrete parameter values are physically possible (`_schema.check_physical`:
+    the rules are listed there); raises `ParameterError` naming the first offending key."""
+    _schema.check_physical(params_to_dict(params), source)
 
-    Raises `ParameterError` naming the first offending key and its value.  The rules: masses,
-    areas, volumes, stiffness and the oil bulk modulus positive; the table inertia tensor
-    positive definite; A_2 < A_1; 0 < l_c < l_0 (the rod-seal station lies inside the
-    shortest leg) and l_0 + l_pm - l_c < l_r (the rod reaches the seal at full stroke);
-    the rod-side volume positive over the whole stroke; the 18x18 mass matrix positive
-    definite over the stroke (I_A - m_q l_c^2 > 0); coefficients, gains, damping ratios and
-    filter corners non-negative, with K_f, K_g, omega_pf1, alpha and v_bw positive.
-    """
-    for key, choices in MODEL_CHOICES.items():  # also for Params built in Python
-        value = getattr(params.model, key)
-        if value not in choices:
-            options = ", ".join(repr(c) for c in choices)
-            raise ParameterError(source, f"model.{key}", value, f"must be one of {options}")
-    v = {k: np.asarray(get_value(params, k), dtype=np.float64) for k in numeric_keys()}
-    for key, value in v.items():
-        if not np.all(np.isfinite(value)):
-            raise ParameterError(source, key, value.tolist(), "must be finite")
 
-    def need(cond: bool, key: str, what: str) -> None:
-        if not cond:
-            value = v[key]
-            raise ParameterError(source, key, value.tolist() if value.ndim else float(value), what)
+def require_float64() -> None:
+    """Raise a clear error unless JAX's 64-bit mode is on (the model needs float64)."""
+    import jax
 
-    positive = [
-        "table.m_T", "actuator.l_0", "actuator.l_pm", "actuator.l_c", "actuator.l_r",
-        "actuator.EI_r", "actuator.m_p", "hydraulics.beta_e", "hydraulics.A_1",
-        "hydraulics.A_2", "hydraulics.V_01", "hydraulics.V_02", "friction.v_bw",
-        "servo.K_f", "servo.K_g", "servo.omega_pf1", "servo.alpha",
-    ]  # fmt: skip
-    for key in positive:
-        need(v[key] > 0, key, "must be positive")
-    non_negative = [
-        "table.g", "actuator.I_Ac", "actuator.zeta_e", "hydraulics.K_c", "hydraulics.C_p",
-        "friction.B_p", "friction.F_f", "servo.K_pf", "servo.omega_pf", "servo.beta",
-        "servo.omega_v", "servo.zeta_v", "servo.omega_s", "servo.zeta_s",
-    ]  # fmt: skip
-    for key in non_negative:
-        need(v[key] >= 0, key, "must not be negative")
-    eig = np.linalg.eigvalsh(np.asarray(params.table.I_T))
-    if not np.all(eig > 0):
-        names = ("I_xx", "I_yy", "I_zz", "I_xy", "I_xz", "I_yz")
-        values = {n: float(v[f"table.{n}"]) for n in names}
-        raise ParameterError(source, "table.I_xx ... I_yz", values,
-                             f"inertia tensor not positive definite (smallest eigenvalue "
-                             f"{eig.min():.6g} kg m^2)")  # fmt: skip
-    need(v["hydraulics.A_2"] < v["hydraulics.A_1"], "hydraulics.A_2",
-         f"must be smaller than hydraulics.A_1 = {float(v['hydraulics.A_1'])}")  # fmt: skip
-    l_0, l_pm, l_c, l_r = (v[f"actuator.{k}"] for k in ("l_0", "l_pm", "l_c", "l_r"))
-    need(l_c < l_0, "actuator.l_c",
-         f"must be smaller than actuator.l_0 = {float(l_0)} (seal inside the shortest leg)")
-    need(l_0 + l_pm - l_c < l_r, "actuator.l_r",
-         f"must exceed l_0 + l_pm - l_c = {float(l_0 + l_pm - l_c)} (rod reaches the seal)")
-    need(v["hydraulics.V_02"] - v["hydraulics.A_2"] * l_pm > 0, "hydraulics.V_02",
-         f"must exceed A_2 * l_pm = {float(v['hydraulics.A_2'] * l_pm)} (rod-side volume "
-         "at full stroke)")  # fmt: skip
-    m_p, I_Ac = v["actuator.m_p"], v["actuator.I_Ac"]
-    l_star = np.clip(l_r / 2, l_0, l_0 + l_pm)  # where I_A(l_p) is smallest in the stroke
-    I_A_min = I_Ac + m_p * l_r**2 / 12 + m_p * (l_star - l_r / 2) ** 2
-    m_q = I_Ac / l_c**2 + m_p / 2
-    need(I_A_min - m_q * l_c**2 > 0, "actuator.I_Ac",
-         "mass matrix not positive definite: I_A - m_q l_c^2 <= 0 somewhere in the stroke")
+    if not jax.config.jax_enable_x64:
+        raise RuntimeError(
+            "ddts_jax needs float64 (pressures ~1e6 Pa next to lengths ~1e-6 m), and JAX's "
+            "64-bit mode is off: call jax.config.update('jax_enable_x64', True) (or set "
+            "JAX_ENABLE_X64=1) before creating any array; the ddts command line does this itself"
+        )

@@ -85,13 +85,25 @@ def plot_solution(solution, *, title: str | None = None) -> Figure:
     return fig
 
 
-def figure_png_bytes(fig: Figure, *, dpi: float = 100.0) -> bytes:
-    """Render a figure to PNG bytes (Agg)."""
+#: figure file formats, by suffix
+FIGURE_FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
+
+
+def figure_bytes(fig: Figure, suffix: str = ".png", *, dpi: float = 100.0) -> bytes:
+    """Render a figure to the bytes of a `.png`, `.pdf` or `.svg` file."""
+    fmt = FIGURE_FORMATS.get(suffix.lower())
+    if fmt is None:
+        raise ValueError(f"figure format {suffix!r}: use one of {', '.join(FIGURE_FORMATS)}")
     if fig.canvas is None or not isinstance(fig.canvas, FigureCanvasAgg):
         FigureCanvasAgg(fig)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
+    fig.savefig(buf, format=fmt, dpi=dpi)
     return buf.getvalue()
+
+
+def figure_png_bytes(fig: Figure, *, dpi: float = 100.0) -> bytes:
+    """Render a figure to PNG bytes (Agg)."""
+    return figure_bytes(fig, ".png", dpi=dpi)
 
 
 def save_figure(fig: Figure, path: str | os.PathLike, *, dpi: float = 100.0) -> None:

@@ -6,6 +6,8 @@ Writes experiments/out/exp1_*.png, exp1_modes.csv and exp1_summary.md.
 
 from __future__ import annotations
 
+import os
+os.environ.setdefault("JAX_ENABLE_X64", "1")  # ddts_jax needs float64 (subprocesses inherit it)
 import csv
 import time
 from pathlib import Path

@@ -19,6 +19,8 @@ docs/images/velocity_terms.png.
 
 from __future__ import annotations
 
+import os
+os.environ.setdefault("JAX_ENABLE_X64", "1")  # ddts_jax needs float64 (subprocesses inherit it)
 import shutil
 import time
 from pathlib import Path

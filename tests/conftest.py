@@ -1,14 +1,16 @@
-"""Shared fixtures.  Importing ddts_jax enables float64; fixtures are session-scoped so that
-compiled functions are reused across tests (compile time dominates a JAX test suite)."""
+"""Shared fixtures.  The suite runs in float64 (ddts_jax requires it and does not turn it on
+at import); fixtures are session-scoped so that compiled functions are reused across tests
+(compile time dominates a JAX test suite)."""
 
 from pathlib import Path
 
 import jax
 import pytest
 
-import ddts_jax
-
+jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "allow")
+
+import ddts_jax  # noqa: E402
 
 DATA = Path(__file__).resolve().parent / "data"  # copies of shared/params files
 

@@ -1,42 +1,24 @@
-"""`ddts sweep`: the command line of Monte-Carlo sweeps (registered in ddts_jax.cli)."""
+"""`ddts sweep`: Monte-Carlo parameter sweeps (`ddts_jax.sweep`)."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-from ..cli import (
+from ._common import (
     EXIT_OK,
     PLOT_SUFFIXES,
     BadInput,
     Subcommand,
-    check_output_path,
+    add_params_command,
+    check_outputs,
+    figure_writer,
+    load_params_command,
+    non_negative_float,
     positive_float,
+    positive_int,
+    write_outputs,
 )
-
-
-def _positive_int(what: str):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"{what} must be at least 1, got {text!r}")
-        return value
-
-    parse.__name__ = what
-    return parse
-
-
-def _non_negative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
-    if not value >= 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a non-negative number of seconds, got {text!r}")
-    return value
 
 
 def _vary(text: str) -> tuple[str, str]:
@@ -76,29 +58,26 @@ exit status: 0 success (failed samples are data, reported in their rows), 2 bad 
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--params", metavar="FILE", type=Path, default=None,
-                   help="base facility file (default: the embedded reference facility)")
-    p.add_argument("--command", metavar="FILE", type=Path, default=None,
-                   help="command file (default: the embedded sine command)")
+    add_params_command(p)
     p.add_argument("--t1", metavar="S", type=positive_float("seconds"), required=True,
                    help="horizon of every simulation, s")
     p.add_argument("--vary", metavar="KEY=DIST", type=_vary, action="append", required=True,
                    help="a varied key and its distribution (repeat for several)")
-    p.add_argument("--n", metavar="N", type=_positive_int("--n"), default=None,
+    p.add_argument("--n", metavar="N", type=positive_int("--n"), default=None,
                    help="draws from the non-grid distributions")
     p.add_argument("--sampler", choices=("random", "lhs", "sobol"), default="random")
     p.add_argument("--seed", metavar="S", type=int, default=0)
-    p.add_argument("--settle", metavar="S", type=_non_negative_float, default=1.0,
+    p.add_argument("--settle", metavar="S", type=non_negative_float("seconds"), default=1.0,
                    help="ignore t < S in the tracking-error metrics (default 1.0)")
     p.add_argument("--rate", metavar="HZ", type=positive_float("Hz"), default=1000.0,
                    help="sample rate of the metrics, Hz (default 1000)")
-    p.add_argument("--chunk", metavar="C", type=_positive_int("--chunk"), default=32,
+    p.add_argument("--chunk", metavar="C", type=positive_int("--chunk"), default=32,
                    help="samples per vmapped batch (default 32)")
     p.add_argument("--shared-step", action="store_true",
                    help="solve each chunk as one system with a shared step size "
                         "(simulate_batch): ~1.5x faster; values then depend on the chunk "
                         "within the tolerance; not with --gradients")
-    p.add_argument("--max-steps", metavar="K", type=_positive_int("--max-steps"), default=None,
+    p.add_argument("--max-steps", metavar="K", type=positive_int("--max-steps"), default=None,
                    help="solver step budget per sample (default 1500 t1 + 500)")
     p.add_argument("--gradients", action="store_true",
                    help="add d(rms_leg_error)/d(key) per sample (forward-mode autodiff)")
@@ -110,7 +89,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--engine", choices=("local", "dask"), default="local")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="an existing Dask scheduler (default: start a LocalCluster)")
-    p.add_argument("--workers", metavar="K", type=_positive_int("--workers"), default=1,
+    p.add_argument("--workers", metavar="K", type=positive_int("--workers"), default=1,
                    help="worker processes (local: spawned; dask: LocalCluster workers)")
     p.add_argument("--plot", metavar="FILE.png", type=Path, default=None,
                    help="histograms of the metrics, scatter against each varied key")
@@ -118,16 +97,12 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from .. import load_command, load_params
-    from ..io import atomic_write_bytes
-    from ._run import run_sweep, summary
-    from ._spec import SweepSpec
+    from ..sweep._run import run_sweep, summary
+    from ..sweep._spec import SweepSpec
 
-    check_output_path(args.out, "output file", (".parquet",))
-    if args.plot is not None:
-        check_output_path(args.plot, "plot file", PLOT_SUFFIXES)
-    if args.histories is not None:
-        check_output_path(args.histories, "histories file", (".h5", ".hdf5"))
+    check_outputs((args.out, "output file", (".parquet",)),
+                  (args.plot, "plot file", PLOT_SUFFIXES),
+                  (args.histories, "histories file", (".h5", ".hdf5")))  # fmt: skip
     if args.scheduler is not None and args.engine != "dask":
         raise BadInput("--scheduler needs --engine dask")
     vary: dict[str, str] = {}
@@ -135,8 +110,7 @@ def _run(args: argparse.Namespace) -> int:
         if key in vary:
             raise BadInput(f"--vary {key}: given twice")
         vary[key] = dist
-    params = load_params(args.params)
-    command = load_command(args.command)
+    params, command = load_params_command(args)
     spec = SweepSpec(
         params, command, args.t1, vary, n=args.n, sampler=args.sampler, seed=args.seed,
         settle=args.settle, rate=args.rate, chunk=args.chunk, shared_step=args.shared_step,
@@ -155,15 +129,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.histories is not None:
         print(f"ddts: wrote {args.histories}")
     if args.plot is not None:
-        from ..plots import figure_png_bytes
-        from ._plots import plot_sweep
+        from ..sweep._plots import plot_sweep
 
-        png = figure_png_bytes(plot_sweep(table, spec.keys), dpi=80)
-        try:
-            atomic_write_bytes(args.plot, png)
-        except OSError as err:
-            raise BadInput(f"{args.plot}: cannot write: {err.strerror or err}") from None
-        print(f"ddts: wrote {args.plot}")
+        write_outputs([(args.plot, figure_writer(plot_sweep(table, spec.keys), dpi=80))])
     return EXIT_OK
 
 

@@ -6,8 +6,19 @@ import argparse
 import math
 from pathlib import Path
 
-from ..cli import EXIT_OK, PLOT_SUFFIXES, BadInput, Subcommand, check_output_path
-from ._cli_common import add_params_command, csv_bytes, load, png, write_files
+from ._common import (
+    EXIT_OK,
+    PLOT_SUFFIXES,
+    BadInput,
+    Subcommand,
+    add_params_command,
+    bytes_writer,
+    check_output_path,
+    csv_writer,
+    figure_writer,
+    load_params_command,
+    write_outputs,
+)
 
 EPILOG = """\
 The Jacobian (jax.jacfwd, exact) of the full vector field at the closed-loop static
@@ -40,8 +51,11 @@ exit status: 0 success; 2 bad input (files, arguments, a commanded pose outside 
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_params_command(p, "command file; its pose at --t0 is the operating point (default: "
-                          "the embedded sine command, centre pose)")  # fmt: skip
+    add_params_command(
+        p,
+        command_help="command file; its pose at --t0 is the operating point (default: "
+        "the embedded sine command, centre pose)",
+    )
     p.add_argument("--t0", metavar="S", type=float, default=0.0,
                    help="time at which the command's pose is taken, s (default 0)")  # fmt: skip
     p.add_argument("--no-friction-band", action="store_true",
@@ -54,8 +68,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from . import MODE_COLUMNS, linearize, modes
-    from ._linearize import stroke_violation
+    from ..analysis import MODE_COLUMNS, linearize, modes
+    from ..analysis._linearize import stroke_violation
 
     if not math.isfinite(args.t0):
         raise BadInput(f"--t0: must be a finite number of seconds, got {args.t0}")
@@ -64,14 +78,14 @@ def run(args: argparse.Namespace) -> int:
                             (args.export, "export file", (".mat",))):  # fmt: skip
         if path is not None:
             check_output_path(path, what, suf)
-    params, command = load(args)
+    params, command = load_params_command(args)
     reason = stroke_violation(params, command.pose(args.t0))
     if reason is not None:
         raise BadInput(f"commanded pose at t0 = {args.t0:g} s is outside the workspace: {reason}")
     model = linearize(params, command, args.t0, friction_band=not args.no_friction_band)
     rows = modes(model)
-    print(f"ddts: {model.A.shape[0]} states, {len(rows)} modes "
-          f"({'no friction band' if args.no_friction_band else 'friction band included'})")  # fmt: skip
+    band = "no friction band" if args.no_friction_band else "friction band included"
+    print(f"ddts: {model.A.shape[0]} states, {len(rows)} modes ({band})")
     print(f"{'f (Hz)':>9} {'zeta':>7} {'trans':>6} {'rot':>6} {'bend':>6}  axis   group")
     for m in rows:
         if m.frequency_hz < 60 and m.imag > 0:
@@ -79,11 +93,11 @@ def run(args: argparse.Namespace) -> int:
                   f"{m.ke_rotation:6.2f} {m.ke_bending:6.2f}  {m.axis:6} {m.group}")  # fmt: skip
     files = []
     if args.out is not None:
-        files.append((args.out, csv_bytes(MODE_COLUMNS, [list(m) for m in rows])))
+        files.append((args.out, csv_writer(MODE_COLUMNS, [list(m) for m in rows])))
     if args.plot is not None:
-        from ._plots import plot_modes
+        from ..analysis._plots import plot_modes
 
-        files.append((args.plot, png(plot_modes(rows))))
+        files.append((args.plot, figure_writer(plot_modes(rows))))
     if args.export is not None:
         import io
 
@@ -91,8 +105,8 @@ def run(args: argparse.Namespace) -> int:
 
         buf = io.BytesIO()
         savemat(buf, model.mat_dict())
-        files.append((args.export, buf.getvalue()))
-    write_files(files)
+        files.append((args.export, bytes_writer(buf.getvalue())))
+    write_outputs(files)
     return EXIT_OK
 
 

@@ -8,13 +8,19 @@ import math
 import sys
 from pathlib import Path
 
-from ..cli import (
+from ._common import (
     EXIT_FAILED,
     EXIT_OK,
+    PLOT_SUFFIXES,
     BadInput,
     Subcommand,
-    check_output_path,
+    bytes_writer,
+    check_outputs,
+    check_params_command,
+    figure_writer,
+    finite_float,
     positive_float,
+    write_outputs,
 )
 
 _EPILOG = """\
@@ -87,7 +93,8 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
       help="longest gap bridged by interpolation; default 1.5 sample periods")
     a("--out", metavar="FILE.toml", type=Path, default=None, help="write the fitted parameters")
     a("--report", metavar="FILE.json", type=Path, default=None, help="write the JSON report")
-    a("--plot", metavar="FILE.png", type=Path, default=None, help="save the fit figure")  # fmt: skip
+    a("--plot", metavar="FILE", type=Path, default=None,
+      help="save the fit figure (.png, .pdf or .svg)")  # fmt: skip
 
 
 def _pairs(text: str | None, what: str) -> dict[str, str]:
@@ -102,43 +109,32 @@ def _pairs(text: str | None, what: str) -> dict[str, str]:
     return out
 
 
-def _float(text: str, what: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise BadInput(f"{what}: expected a number, got {text!r}") from None
-    if not math.isfinite(value):
-        raise BadInput(f"{what}: must be finite, got {text!r}")
-    return value
-
-
 def _run(args: argparse.Namespace) -> int:
-    from .. import load_command, load_params, save_params
-    from ..io import atomic_write_bytes
-    from ._fit import identify
-    from ._logs import load_log, parse_channel_map
+    from ..identify._fit import identify
+    from ..identify._logs import load_log, parse_channel_map
+    from ..io import load_command, load_params, save_params
 
-    for path, what, suffixes in ((args.out, "parameter file", (".toml",)),
-                                 (args.report, "report file", (".json",)),
-                                 (args.plot, "plot file", (".png",))):  # fmt: skip
-        if path is not None:
-            check_output_path(path, what, suffixes)
+    check_outputs((args.out, "parameter file", (".toml",)),
+                  (args.report, "report file", (".json",)),
+                  (args.plot, "plot file", PLOT_SUFFIXES))  # fmt: skip
     if args.max_iter < 1:
         raise BadInput(f"--max-iter {args.max_iter}: must be at least 1")
     if args.starts < 1:
         raise BadInput(f"--starts {args.starts}: must be at least 1")
     keys = [k.strip() for k in args.fit.split(",") if k.strip()]
     channels = [c.strip() for c in args.channels.split(",") if c.strip()] if args.channels else None
-    sigma = {k: _float(v, f"--sigma {k}") for k, v in _pairs(args.sigma, "--sigma").items()}
+    sigma = {k: finite_float(v, f"--sigma {k}") for k, v in _pairs(args.sigma, "--sigma").items()}
     bounds = {}
     for item in args.bounds or ():
         key, sep, rng = item.partition("=")
         lo, sep2, hi = rng.partition(":")
         if not sep or not sep2:
             raise BadInput(f"--bounds {item!r}: expected KEY=LO:HI")
-        bounds[key.strip()] = (_float(lo, f"--bounds {key}"), _float(hi, f"--bounds {key}"))
+        what = f"--bounds {key}"
+        bounds[key.strip()] = (finite_float(lo, what), finite_float(hi, what))
     mapping = parse_channel_map(args.map)
 
+    check_params_command(args)
     params = load_params(args.params)
     commands = [None] * len(args.log)
     if args.command:
@@ -168,33 +164,21 @@ def _run(args: argparse.Namespace) -> int:
               file=sys.stderr)  # fmt: skip
         return EXIT_FAILED
 
-    png = None
+    outputs = []
+    if args.out is not None:
+        outputs.append((args.out, lambda path: save_params(result.params, path)))
+    if args.report is not None:
+        text = json.dumps(result.report(), indent=2, allow_nan=True) + "\n"
+        outputs.append((args.report, bytes_writer(text.encode())))
     if args.plot is not None:
-        from ..plots import figure_png_bytes
-        from ._loss import build_problem
-        from ._plot import plot_fit
+        from ..identify._loss import build_problem
+        from ..identify._plot import plot_fit
 
         problem, _ = build_problem(logs, params, keys, channels=channels, sigma=sigma or None,
                                    bounds=bounds or None, commands=commands,
                                    skip=args.skip)  # fmt: skip
-        png = figure_png_bytes(plot_fit(problem, result, title=f"ddts identify: {args.log[0]}"))
-
-    written = []
-    try:
-        if args.out is not None:
-            save_params(result.params, args.out)
-            written.append(args.out)
-        if args.report is not None:
-            text = json.dumps(result.report(), indent=2, allow_nan=True) + "\n"
-            atomic_write_bytes(args.report, text.encode())
-            written.append(args.report)
-        if png is not None:
-            atomic_write_bytes(args.plot, png)
-            written.append(args.plot)
-    except OSError as err:
-        for path in written:
-            path.unlink(missing_ok=True)
-        raise BadInput(f"cannot write output: {err.strerror or err}") from None
+        fig = plot_fit(problem, result, title=f"ddts identify: {args.log[0]}")
+        outputs.append((args.plot, figure_writer(fig)))
 
     state = "converged" if result.converged else "NOT converged"
     print(f"ddts identify: {state} after {result.iterations} iterations, "
@@ -207,8 +191,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"  rms residual {group}: {result.rms_before[group]:.4g} -> {after:.4g}")
     for w in result.warnings:
         print(f"ddts identify: warning: {w}", file=sys.stderr)
-    for path in written:
-        print(f"ddts: wrote {path}")
+    write_outputs(outputs)
     return EXIT_OK
 
 

@@ -3,13 +3,25 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from ..cli import EXIT_FAILED, EXIT_OK, PLOT_SUFFIXES, BadInput, Subcommand, check_output_path
-from ..cli import positive_float
-from ._cli_common import add_params_command, csv_bytes, load, png, write_files
+from ._common import (
+    EXIT_FAILED,
+    EXIT_OK,
+    PLOT_SUFFIXES,
+    BadInput,
+    Subcommand,
+    add_params_command,
+    check_output_path,
+    csv_writer,
+    figure_writer,
+    load_params_command,
+    positive_float,
+    write_outputs,
+)
 
 AXES = ("x_I", "y_I", "z_I", "theta", "psi", "phi")
 
@@ -38,8 +50,11 @@ exit status: 0 success; 1 a dwell simulation failed; 2 bad input
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_params_command(p, "command file: its pose at t = 0 is the centre of the sine "
-                          "(default: the embedded sine command)")  # fmt: skip
+    add_params_command(
+        p,
+        command_help="command file: its pose at t = 0 is the centre of the sine "
+        "(default: the embedded sine command)",
+    )
     p.add_argument("--axis", required=True, metavar="AXIS",
                    help="commanded axis: " + ", ".join(AXES))  # fmt: skip
     p.add_argument("--amplitude", required=True, metavar="A", type=positive_float("m or rad"),
@@ -59,8 +74,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from . import frequency_response
-    from ._freqresp import bandwidth
+    from ..analysis import frequency_response
+    from ..analysis._freqresp import bandwidth
 
     if args.axis not in AXES:
         raise BadInput(f"--axis: unknown axis {args.axis!r}; use one of {', '.join(AXES)}")
@@ -72,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
                             (args.plot, "plot file", PLOT_SUFFIXES)):  # fmt: skip
         if path is not None:
             check_output_path(path, what, suf)
-    params, command = load(args)
+    params, command = load_params_command(args)
     f = np.geomspace(args.fmin, args.fmax, args.n)
     methods = ("linear", "dwell") if args.method == "both" else (args.method,)
     bodes = []
@@ -82,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
                                             method=m,
                                             friction_band=not args.no_friction_band))  # fmt: skip
         except RuntimeError as err:
-            print(f"ddts: {' '.join(str(err).split())}", file=__import__("sys").stderr)
+            print(f"ddts: {' '.join(str(err).split())}", file=sys.stderr)
             return EXIT_FAILED
         except ValueError as err:  # e.g. the centre pose outside the stroke
             raise BadInput(str(err)) from None
@@ -93,13 +108,13 @@ def run(args: argparse.Namespace) -> int:
     files = []
     if args.out is not None:
         rows = [r for b in bodes for r in b.rows()]
-        files.append((args.out, csv_bytes(bodes[0].columns(), rows)))
+        files.append((args.out, csv_writer(bodes[0].columns(), rows)))
     if args.plot is not None:
-        from ._plots import plot_bode
+        from ..analysis._plots import plot_bode
 
         t = f"Command {args.axis} (amplitude {args.amplitude:g}) -> table pose"
-        files.append((args.plot, png(plot_bode(bodes, t))))
-    write_files(files)
+        files.append((args.plot, figure_writer(plot_bode(bodes, t))))
+    write_outputs(files)
     return EXIT_OK
 
 

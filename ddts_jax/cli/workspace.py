@@ -8,8 +8,18 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cli import EXIT_OK, PLOT_SUFFIXES, BadInput, Subcommand, check_output_path
-from ._cli_common import add_params_command, csv_bytes, load, png, write_files
+from ._common import (
+    EXIT_OK,
+    PLOT_SUFFIXES,
+    BadInput,
+    Subcommand,
+    add_params_command,
+    check_output_path,
+    csv_writer,
+    figure_writer,
+    load_params_command,
+    write_outputs,
+)
 
 AXES = ("x_I", "y_I", "z_I", "theta", "psi", "phi")
 
@@ -57,8 +67,11 @@ def parse_grid(text: str):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_params_command(p, "command file: its pose at t = 0 is the centre of the slices "
-                          "(default: the embedded sine command)")  # fmt: skip
+    add_params_command(
+        p,
+        command_help="command file: its pose at t = 0 is the centre of the slices "
+        "(default: the embedded sine command)",
+    )
     p.add_argument("--grid", metavar="AXIS=LO:HI:N", action="append", default=None,
                    help="one axis of a 2-D slice (give it twice); offsets from the centre")
     p.add_argument("--out", metavar="FILE.csv", type=Path, default=None,
@@ -68,7 +81,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ._workspace import Workspace, slice_poses, workspace
+    from ..analysis._workspace import Workspace, slice_poses, workspace
 
     if args.grid is None:
         slices = DEFAULT_SLICES
@@ -83,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
                             (args.plot, "plot file", PLOT_SUFFIXES)):  # fmt: skip
         if path is not None:
             check_output_path(path, what, suf)
-    params, command = load(args)
+    params, command = load_params_command(args)
     center = np.asarray(command.pose(0.0))
     results = []
     for axes, ranges in slices:
@@ -99,12 +112,12 @@ def run(args: argparse.Namespace) -> int:
     files = []
     if args.out is not None:
         rows = np.concatenate([r[3].table() for r in results])
-        files.append((args.out, csv_bytes(Workspace.COLUMNS, rows.tolist())))
+        files.append((args.out, csv_writer(Workspace.COLUMNS, rows.tolist())))
     if args.plot is not None:
-        from ._plots import plot_workspace
+        from ..analysis._plots import plot_workspace
 
-        files.append((args.plot, png(plot_workspace(results, params))))
-    write_files(files)
+        files.append((args.plot, figure_writer(plot_workspace(results, params))))
+    write_outputs(files)
     return EXIT_OK
 
 

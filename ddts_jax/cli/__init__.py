@@ -1,0 +1,109 @@
+"""The `ddts` command line (also `python -m ddts_jax`): a layer above the library.
+
+Thin by design: it parses arguments, checks files, calls the library and turns errors into
+one-line messages and exit statuses:
+
+- 0: success;
+- 1: the simulation failed (solver failure, non-finite state, a leg left its stroke);
+- 2: bad input (arguments, parameter or command files, logs, output paths).
+
+One module per verb (`ddts_jax/cli/<verb>.py` defines `SUBCOMMAND`), listed in `VERBS`;
+`_common.py` holds what they share.  No library module imports this package.  Nothing here
+imports JAX at import time: `ddts --help`, every verb's `--help` and every argument or file
+error answer without it.  The CLI is the one place that turns on JAX's float64 mode for its
+process (`enable_float64`), just before a verb's `run` needs the library.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+from collections.abc import Sequence
+
+from ._common import EXIT_BAD_INPUT, EXIT_OK, BadInput, Parser, Subcommand, fail
+
+#: the verb modules, in the order `ddts --help` lists them
+VERBS: tuple[str, ...] = (
+    "simulate",
+    "sweep",
+    "identify",
+    "modes",
+    "freqresp",
+    "workspace",
+    "params",
+)
+
+_MAIN_EPILOG = """\
+exit status: 0 success, 1 simulation failed, 2 bad input (one line on stderr, no traceback).
+Run 'ddts SUBCOMMAND --help' for the options, defaults, units and file formats of each.
+Compiled computations are kept in a persistent cache (README, "Compilation cache"): set
+DDTS_CACHE_DIR to move it, or to '' to turn it off.
+"""
+
+
+def all_subcommands() -> tuple[Subcommand, ...]:
+    return tuple(importlib.import_module(f"{__name__}.{verb}").SUBCOMMAND for verb in VERBS)
+
+
+def build_parser() -> Parser:
+    """The `ddts` argument parser, one sub-parser per verb."""
+    import argparse
+
+    from .. import __version__
+
+    parser = Parser(
+        prog="ddts",
+        description="Simulator of the 1974 NASA/Boeing DDTS hydraulic hexapod table "
+        "(ddts_jax, JAX).",
+        epilog=_MAIN_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"ddts (ddts_jax) {__version__}")
+    sub = parser.add_subparsers(
+        title="subcommands", dest="subcommand", metavar="SUBCOMMAND", required=True
+    )
+    for spec in all_subcommands():
+        p = sub.add_parser(
+            spec.name,
+            help=spec.help,
+            description=spec.description,
+            epilog=spec.epilog,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        spec.add_arguments(p)
+        p.set_defaults(_run=spec.run)
+    return parser
+
+
+def enable_float64() -> None:
+    """Turn on JAX's 64-bit mode for this process (the model needs float64).  `main` calls
+    it once, before any verb runs: through the environment when JAX is not imported yet (it
+    reads JAX_ENABLE_X64 on import, so `--help` and input errors still need no JAX), and
+    through `jax.config` when it is (`main` called from Python)."""
+    os.environ["JAX_ENABLE_X64"] = "1"
+    if "jax" in sys.modules:
+        sys.modules["jax"].config.update("jax_enable_x64", True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the `ddts` command with `argv` (default `sys.argv[1:]`); return the exit status."""
+    from .._errors import InputError
+
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        enable_float64()
+        return args._run(args)
+    except SystemExit as exit_:  # --help, --version
+        return exit_.code if isinstance(exit_.code, int) else EXIT_OK
+    except (BadInput, InputError) as err:
+        fail(f"error: {err}")
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        fail("interrupted")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

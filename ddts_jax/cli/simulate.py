@@ -1,0 +1,141 @@
+"""`ddts simulate`: one run of the model; the channels to CSV/Parquet/HDF5 and a plot."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ._common import (
+    EXIT_FAILED,
+    EXIT_OK,
+    PLOT_SUFFIXES,
+    Subcommand,
+    add_params_command,
+    check_outputs,
+    check_params_command,
+    fail,
+    figure_writer,
+    positive_float,
+    source_name,
+    write_outputs,
+)
+
+DEFAULT_T1 = 10.0  # s
+DEFAULT_RATE = 1000.0  # Hz
+PROGRESS_AFTER = 2.0  # s of simulated time; longer runs show a progress bar
+RESULT_SUFFIXES = (".csv", ".parquet", ".h5", ".hdf5")
+
+_EPILOG = f"""\
+defaults:
+  --params   the embedded reference facility (ddts_jax/data/ddts_reference.toml)
+  --command  the embedded sine command (ddts_jax/data/command_sine.toml)
+  --t1       {DEFAULT_T1:g} s (the run starts at t = 0 from the closed-loop equilibrium of
+             the command frozen at t = 0); runs longer than {PROGRESS_AFTER:g} s show a
+             progress bar on stderr
+  --rate     {DEFAULT_RATE:g} Hz (samples at t = 0, 1/rate, 2/rate, ... and t1)
+  without --out or --plot the run is simulated and only a summary is printed
+
+output file (--out), format chosen by the suffix:
+  .csv            header line, then one line per sample; values written with repr, so
+                  they read back to exactly the same doubles
+  .parquet        one float64 column per channel (pyarrow)
+  .h5, .hdf5      one 1-D float64 dataset per channel under the root group, plus a root
+                  attribute 'columns' with the column order (h5py)
+  columns, in order (SI units: s, m, rad, m/s, Pa):
+    t, x_I, y_I, z_I, theta, psi, phi        time; table pose
+    cmd_x_I ... cmd_phi                      commanded pose
+    l_p_1 ... l_p_6, ldot_p_1 ... ldot_p_6   actuator lengths and rates
+    l_c_1 ... l_c_6                          commanded actuator lengths
+    p1_1 ... p1_6, p2_1 ... p2_6, dp_1 ... dp_6
+                                             chamber pressures and dp = p1 - p2
+  read it back with ddts_jax.io.read_results(path) -> (columns, data)
+
+plot (--plot FILE.png, .pdf or .svg): pose against command (mm, mrad), leg lengths l_p with their
+  commands l_c (m), and differential pressures dp (MPa).
+
+Files are written atomically (temporary file in the same folder, then renamed), and only
+after a successful run: a failed run or bad input leaves no output file behind.
+
+exit status:
+  0  success
+  1  the simulation failed (solver failure, non-finite state, or a leg left its stroke
+     [l_0, l_0 + l_pm]); one line on stderr gives the reason and the time; no file written
+  2  bad input (arguments, parameter or command file, output path); one line on stderr
+"""
+
+
+
+def _add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_params_command(parser)
+    parser.add_argument(
+        "--t1", metavar="SECONDS", type=positive_float("seconds"), default=DEFAULT_T1,
+        help=f"end time of the run, s (default {DEFAULT_T1:g})",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rate", metavar="HZ", type=positive_float("Hz"), default=DEFAULT_RATE,
+        help=f"output sample rate, Hz (default {DEFAULT_RATE:g})",
+    )  # fmt: skip
+    parser.add_argument(
+        "--out", metavar="FILE", type=Path, default=None,
+        help="write the sampled channels to FILE: .csv, .parquet or .h5 (see below); "
+             "default: none",
+    )  # fmt: skip
+    parser.add_argument(
+        "--plot", metavar="FILE", type=Path, default=None,
+        help="save a summary figure (.png, .pdf or .svg); default: none",
+    )  # fmt: skip
+
+
+def _run(args: argparse.Namespace) -> int:
+    """`ddts simulate`: one run with `simulate(..., throw=False)`.
+
+    Output paths and input files are checked before JAX is imported.  A failed run
+    (status != 0) writes no file at all: a result file always holds a complete, successful
+    run, so its existence means success.  The result and plot are written all or nothing.
+    """
+    check_outputs((args.out, "output file", RESULT_SUFFIXES),
+                  (args.plot, "plot file", PLOT_SUFFIXES))  # fmt: skip
+    check_params_command(args)
+
+    from .._simulate import simulate
+    from ..io import load_command, load_params, results_table, write_table
+
+    params = load_params(args.params)
+    command = load_command(args.command)
+    sol = simulate(
+        params, command, args.t1, rate=args.rate, throw=False, progress=args.t1 > PROGRESS_AFTER
+    )
+    n_steps = int(sol.stats["num_steps"])
+    if int(sol.status) != 0:
+        fail(f"simulation failed: {sol.reason()} at t = {float(sol.t_end):.6g} s")
+        return EXIT_FAILED
+
+    columns, data = results_table(sol)
+    outputs = []
+    if args.out is not None:
+        outputs.append((args.out, lambda path: write_table(path, columns, data)))
+    if args.plot is not None:
+        from ..plots import plot_solution
+
+        title = (
+            f"DDTS simulation: facility {source_name(args.params, 'ddts_reference')}, "
+            f"command {source_name(args.command, 'command_sine')}"
+        )
+        outputs.append((args.plot, figure_writer(plot_solution(sol, title=title))))
+    write_outputs(outputs)
+    print(
+        f"ddts: simulated t = 0 .. {args.t1:g} s: {data.shape[0]} samples, "
+        f"{n_steps} solver steps, status ok"
+    )
+    return EXIT_OK
+
+
+SUBCOMMAND = Subcommand(
+    name="simulate",
+    help="simulate one run; write the channels (CSV/Parquet/HDF5) and a plot",
+    description="Simulate the DDTS table under a motion command, from the closed-loop\n"
+    "equilibrium at t = 0 to t1, sampled at a fixed rate.",
+    epilog=_EPILOG,
+    add_arguments=_add_arguments,
+    run=_run,
+)
