@@ -10,9 +10,35 @@ from __future__ import annotations
 
 from typing import Any
 
+_NO_VALUE = object()
+
 
 class InputError(ValueError):
-    """Bad input at the file or command-line boundary (exit status 2 in the CLI)."""
+    """Bad input at the file or command-line boundary (exit status 2 in the CLI).
+
+    Raised for a bad Python argument, it names it: `InputError(argument="chunk", value=0,
+    what="must be a positive integer")` reads "chunk = 0: must be a positive integer", and
+    the command line shows the flag instead ("--chunk 0: ..."; `cli_message`).
+    """
+
+    argument: str | None = None
+
+    def __init__(self, *args: Any, argument: str | None = None, value: Any = _NO_VALUE,
+                 what: str | None = None):  # fmt: skip
+        if argument is not None:
+            self.argument, self.value, self.what = argument, value, what or "invalid"
+            shown = argument if value is _NO_VALUE else f"{argument} = {_short(value)}"
+            args = (f"{shown}: {self.what}",)
+        super().__init__(*args)
+
+    def cli_message(self, flags: dict[str, str] | None = None) -> str:
+        """The message with the argument named by its command-line flag (`--max-steps` for
+        `max_steps`, or `flags[argument]`)."""
+        if self.argument is None:
+            return str(self)
+        flag = (flags or {}).get(self.argument, "--" + self.argument.replace("_", "-"))
+        shown = flag if self.value is _NO_VALUE else f"{flag} {self.value}"
+        return f"{shown}: {self.what}"
 
 
 class ParameterError(InputError):

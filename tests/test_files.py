@@ -315,8 +315,8 @@ def _rows(times):
     "case, rows, header, key, value",
     [
         ("too_few_rows", _rows([0.0, 0.1, 0.2]), None, "t", "3"),
-        ("time_repeated", _rows([0.0, 0.1, 0.1, 0.2, 0.3]), None, "t (row 3)", "0.1"),
-        ("time_decreasing", _rows([0.0, 0.1, 0.2, 0.15, 0.3]), None, "t (row 4)", "0.15"),
+        ("time_repeated", _rows([0.0, 0.1, 0.1, 0.2, 0.3]), None, "t (line 4)", "0.1"),
+        ("time_decreasing", _rows([0.0, 0.1, 0.2, 0.15, 0.3]), None, "t (line 5)", "0.15"),
         (
             "missing_column",
             [r[:-1] for r in _rows([0, 0.1, 0.2, 0.3])],

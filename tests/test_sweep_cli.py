@@ -44,7 +44,8 @@ def test_cli_sweep_writes_rows_histories_and_plot(tmp_path, capsys, params, comm
 
 
 BAD = [
-    (VARY[:2] + ["--vary", "servo.K_gg=uniform:1:2"], "unknown parameter key 'servo.K_gg'"),
+    (VARY[:2] + ["--vary", "servo.K_gg=uniform:1:2"],
+     "unknown parameter key 'servo.K_gg' (did you mean 'servo.K_g'?)"),
     (["--vary", "hydraulics.beta_e=uniform:5e8"], "expected uniform:LO:HI"),
     (["--vary", "hydraulics.beta_e=gauss:1:2"], "unknown distribution 'gauss'"),
     (["--vary", "hydraulics.beta_e=uniform:9e8:5e8"], "LO must be smaller than HI"),
@@ -55,11 +56,12 @@ BAD = [
     (["--vary", "hydraulics.beta_e"], "expected KEY=DIST"),
     (["--vary", "geometry.r_a=uniform:1:2"], "only scalar keys"),
     (VARY + ["--n", "0"], "--n must be at least 1"),
-    (VARY[:2], "--n is needed"),
-    (VARY + ["--n", "2", "--settle", "0.5"], "--settle must lie in"),
+    (VARY[:2], "--n: is needed"),
+    (VARY + ["--n", "2", "--settle", "0.5"], "--settle 0.5: must lie in [0, t1) s, and t1 = 0.3 s"),
     (VARY + ["--n", "2", "--sampler", "halton"], "invalid choice"),
     (VARY + ["--n", "2", "--histories", "{tmp}/h.h5", "--history-rate", "30"], "must divide"),
-    (VARY + ["--n", "2", "--histories", "{tmp}/h.h5"], "--histories needs --history-rate"),
+    (VARY + ["--n", "2", "--histories", "{tmp}/h.h5"],
+     "--histories: needs a history rate (--history-rate)"),
     (VARY + ["--n", "2", "--scheduler", "tcp://127.0.0.1:9"], "--scheduler needs --engine dask"),
     (VARY + ["--n", "2", "--engine", "dask", "--scheduler", "tcp://127.0.0.1:9"],
      "cannot reach the Dask scheduler"),

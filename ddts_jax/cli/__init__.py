@@ -97,7 +97,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return args._run(args)
     except SystemExit as exit_:  # --help, --version
         return exit_.code if isinstance(exit_.code, int) else EXIT_OK
-    except (BadInput, InputError) as err:
+    except InputError as err:  # library errors name Python arguments: show their flags
+        fail(f"error: {err.cli_message()}")
+        return EXIT_BAD_INPUT
+    except BadInput as err:
         fail(f"error: {err}")
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

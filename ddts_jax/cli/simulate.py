@@ -97,7 +97,7 @@ def _run(args: argparse.Namespace) -> int:
                   (args.plot, "plot file", PLOT_SUFFIXES))  # fmt: skip
     check_params_command(args)
 
-    from .._simulate import simulate
+    from .. import simulate
     from ..io import load_command, load_params, results_table, write_table
 
     params = load_params(args.params)

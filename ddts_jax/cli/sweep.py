@@ -67,8 +67,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="draws from the non-grid distributions")
     p.add_argument("--sampler", choices=("random", "lhs", "sobol"), default="random")
     p.add_argument("--seed", metavar="S", type=int, default=0)
-    p.add_argument("--settle", metavar="S", type=non_negative_float("seconds"), default=1.0,
-                   help="ignore t < S in the tracking-error metrics (default 1.0)")
+    p.add_argument("--settle", metavar="S", type=non_negative_float("seconds"), default=None,
+                   help="ignore t < S in the tracking-error metrics, s (default 1, or t1/2 "
+                        "for runs shorter than 2 s)")
     p.add_argument("--rate", metavar="HZ", type=positive_float("Hz"), default=1000.0,
                    help="sample rate of the metrics, Hz (default 1000)")
     p.add_argument("--chunk", metavar="C", type=positive_int("--chunk"), default=32,
@@ -113,8 +114,8 @@ def _run(args: argparse.Namespace) -> int:
     params, command = load_params_command(args)
     spec = SweepSpec(
         params, command, args.t1, vary, n=args.n, sampler=args.sampler, seed=args.seed,
-        settle=args.settle, rate=args.rate, chunk=args.chunk, shared_step=args.shared_step,
-        max_steps=args.max_steps,
+        settle=min(1.0, args.t1 / 2) if args.settle is None else args.settle,
+        rate=args.rate, chunk=args.chunk, shared_step=args.shared_step, max_steps=args.max_steps,
         gradients=args.gradients, history_rate=args.history_rate,
         history_channels=tuple(c.strip() for c in args.history_channels.split(",") if c.strip()),
     )  # fmt: skip

@@ -55,7 +55,7 @@ def run_sweep(
     the user metrics), `n_steps`, `t_end`, `status` and the gradient columns.
     """
     if histories is not None and spec.history_rate is None:
-        raise SweepError("--histories needs --history-rate")
+        raise SweepError(argument="histories", what="needs a history rate (--history-rate)")
     if spec.history_rate is not None and (histories is None or out is None):
         raise SweepError("time histories (--history-rate) are written to a file: they need "
                          "--histories FILE.h5 and --out")  # fmt: skip

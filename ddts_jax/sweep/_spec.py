@@ -20,7 +20,8 @@ import numpy as np
 
 from .._commands import POSE_NAMES, AbstractCommand
 from .._errors import InputError
-from .._params import Params, _split, get_value, params_to_dict
+from .._params import Params, get_value, params_to_dict
+from .._schema import split_key
 
 SAMPLERS = ("random", "lhs", "sobol")
 KINDS = ("uniform", "normal", "lognormal", "truncnormal", "grid")
@@ -175,41 +176,48 @@ class SweepSpec:
         vary = {str(k): _as_distribution(k, d) for k, d in dict(self.vary).items()}
         set_("vary", vary)
         if not vary:
-            raise SweepError("a sweep needs at least one varied key (--vary KEY=DIST)")
+            raise SweepError(argument="vary", what="a sweep needs at least one varied key "
+                             "(KEY=DIST)")
         for key in vary:
             try:
-                _split(key)
+                split_key(key)
             except KeyError as err:
-                raise SweepError(f"--vary {key}: {err.args[0]}") from None
+                raise SweepError(argument="vary", value=key, what=err.args[0]) from None
             if np.ndim(get_value(self.params, key)) != 0:
-                raise SweepError(f"--vary {key}: only scalar keys can be varied")
+                raise SweepError(argument="vary", value=key, what="only scalar keys can be varied")
         if self.sampler not in SAMPLERS:
-            raise SweepError(f"unknown sampler {self.sampler!r} (use one of {', '.join(SAMPLERS)})")
+            raise SweepError(argument="sampler", value=self.sampler,
+                             what=f"unknown sampler (use one of {', '.join(SAMPLERS)})")
         n = self.n
         if n is None:
             if any(not d.is_grid for d in vary.values()):
-                raise SweepError("--n is needed when a key has a non-grid distribution")
+                raise SweepError(argument="n",
+                                 what="is needed when a key has a non-grid distribution")
             n = 1
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-            raise SweepError(f"--n must be a positive integer, got {n!r}")
+            raise SweepError(argument="n", value=n, what="must be a positive integer")
         set_("n", int(n))
         checks = [
             (self.t1, "t1", "s"), (self.rate, "rate", "Hz"),
         ]  # fmt: skip
         for value, name, unit in checks:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise SweepError(f"--{name} must be a positive number of {unit}, got {value!r}")
+                raise SweepError(argument=name, value=value,
+                                 what=f"must be a positive number of {unit}")
         if not (math.isfinite(self.settle) and 0 <= self.settle < self.t1):
-            raise SweepError(f"--settle must lie in [0, t1 = {self.t1:g}) s, got {self.settle!r}")
+            raise SweepError(argument="settle", value=self.settle,
+                             what=f"must lie in [0, t1) s, and t1 = {self.t1:g} s: choose a "
+                                  "shorter settle (0 keeps the whole run) or a longer t1")
         if isinstance(self.chunk, bool) or not isinstance(self.chunk, (int, np.integer)) \
                 or self.chunk < 1:  # fmt: skip
-            raise SweepError(f"--chunk must be a positive integer, got {self.chunk!r}")
+            raise SweepError(argument="chunk", value=self.chunk, what="must be a positive integer")
         set_("chunk", int(self.chunk))
         set_("shared_step", bool(self.shared_step))
         if self.max_steps is None:
             set_("max_steps", int(math.ceil(1500 * self.t1)) + 500)
         elif self.max_steps < 1:
-            raise SweepError(f"--max-steps must be a positive integer, got {self.max_steps!r}")
+            raise SweepError(argument="max_steps", value=self.max_steps,
+                             what="must be a positive integer")
         set_("metrics", dict(self.metrics))
         clash = set(self.metrics) & set(BUILTIN_METRICS + ("n_steps", "status", "t_end"))
         if clash:
@@ -219,16 +227,19 @@ class SweepSpec:
             if name not in self.metrics and name not in SMOOTH_METRICS:
                 raise SweepError(f"gradient metric {name!r} is neither smooth built-in nor user")
         if self.shared_step and self.gradient_names():
-            raise SweepError("--shared-step with --gradients is not implemented (the gradients "
-                             "are per-sample forward-mode derivatives of vmap(simulate))")
+            raise SweepError(argument="shared_step", what="with gradients is not implemented "
+                             "(the gradients are per-sample forward-mode derivatives of "
+                             "vmap(simulate))")
         if self.history_rate is not None:
             hr = self.history_rate
             if not (math.isfinite(hr) and hr > 0):
-                raise SweepError(f"--history-rate must be a positive number of Hz, got {hr!r}")
+                raise SweepError(argument="history_rate", value=hr,
+                                 what="must be a positive number of Hz")
             ratio = self.rate / hr
             if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
-                raise SweepError(f"--history-rate {hr:g} Hz must divide the metric rate "
-                                 f"--rate {self.rate:g} Hz (an integer ratio)")  # fmt: skip
+                raise SweepError(argument="history_rate", value=hr,
+                                 what=f"Hz must divide the metric rate {self.rate:g} Hz "
+                                      "(an integer ratio)")  # fmt: skip
         set_("history_channels", tuple(self.history_channels))
         bad = [c for c in self.history_channels if c not in HISTORY_CHANNELS]
         if bad or not self.history_channels:
