@@ -144,11 +144,22 @@ def check_params_command(args: argparse.Namespace) -> None:
             _schema.check_command_file(path)
 
 
+def check_keys(keys, flag: str) -> None:
+    """Unknown dotted parameter keys (`--vary`, `--fit`) are bad input, with a suggestion."""
+    from .._schema import split_key
+
+    for key in keys:
+        try:
+            split_key(key)
+        except KeyError as err:
+            raise BadInput(f"{flag} {key}: {err.args[0]}") from None
+
+
 def load_params_command(args: argparse.Namespace) -> tuple[Any, Any]:
     """(params, command) from `--params` / `--command` (the embedded defaults without)."""
+    check_params_command(args)
     from ..io import load_command, load_params
 
-    check_params_command(args)
     return load_params(args.params), load_command(getattr(args, "command", None))
 
 

@@ -16,6 +16,7 @@ from ._common import (
     Subcommand,
     add_params_command,
     check_output_path,
+    check_params_command,
     csv_writer,
     figure_writer,
     load_params_command,
@@ -74,9 +75,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..analysis import frequency_response
-    from ..analysis._freqresp import bandwidth
-
     if args.axis not in AXES:
         raise BadInput(f"--axis: unknown axis {args.axis!r}; use one of {', '.join(AXES)}")
     if not args.fmin < args.fmax:
@@ -87,6 +85,10 @@ def run(args: argparse.Namespace) -> int:
                             (args.plot, "plot file", PLOT_SUFFIXES)):  # fmt: skip
         if path is not None:
             check_output_path(path, what, suf)
+    check_params_command(args)
+    from ..analysis import frequency_response
+    from ..analysis._freqresp import bandwidth
+
     params, command = load_params_command(args)
     f = np.geomspace(args.fmin, args.fmax, args.n)
     methods = ("linear", "dwell") if args.method == "both" else (args.method,)

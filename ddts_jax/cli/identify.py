@@ -15,6 +15,7 @@ from ._common import (
     BadInput,
     Subcommand,
     bytes_writer,
+    check_keys,
     check_outputs,
     check_params_command,
     figure_writer,
@@ -110,10 +111,6 @@ def _pairs(text: str | None, what: str) -> dict[str, str]:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ..identify._fit import identify
-    from ..identify._logs import load_log, parse_channel_map
-    from ..io import load_command, load_params, save_params
-
     check_outputs((args.out, "parameter file", (".toml",)),
                   (args.report, "report file", (".json",)),
                   (args.plot, "plot file", PLOT_SUFFIXES))  # fmt: skip
@@ -132,9 +129,13 @@ def _run(args: argparse.Namespace) -> int:
             raise BadInput(f"--bounds {item!r}: expected KEY=LO:HI")
         what = f"--bounds {key}"
         bounds[key.strip()] = (finite_float(lo, what), finite_float(hi, what))
-    mapping = parse_channel_map(args.map)
-
+    check_keys(keys, "--fit")
     check_params_command(args)
+    from ..identify._fit import identify
+    from ..identify._logs import load_log, parse_channel_map
+    from ..io import load_command, load_params, save_params
+
+    mapping = parse_channel_map(args.map)
     params = load_params(args.params)
     commands = [None] * len(args.log)
     if args.command:

@@ -14,6 +14,7 @@ from ._common import (
     add_params_command,
     bytes_writer,
     check_output_path,
+    check_params_command,
     csv_writer,
     figure_writer,
     load_params_command,
@@ -68,9 +69,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..analysis import MODE_COLUMNS, linearize, modes
-    from ..analysis._linearize import stroke_violation
-
     if not math.isfinite(args.t0):
         raise BadInput(f"--t0: must be a finite number of seconds, got {args.t0}")
     for path, what, suf in ((args.out, "output file", (".csv",)),
@@ -78,6 +76,10 @@ def run(args: argparse.Namespace) -> int:
                             (args.export, "export file", (".mat",))):  # fmt: skip
         if path is not None:
             check_output_path(path, what, suf)
+    check_params_command(args)
+    from ..analysis import MODE_COLUMNS, linearize, modes
+    from ..analysis._linearize import stroke_violation
+
     params, command = load_params_command(args)
     reason = stroke_violation(params, command.pose(args.t0))
     if reason is not None:

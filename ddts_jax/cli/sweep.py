@@ -11,7 +11,9 @@ from ._common import (
     BadInput,
     Subcommand,
     add_params_command,
+    check_keys,
     check_outputs,
+    check_params_command,
     figure_writer,
     load_params_command,
     non_negative_float,
@@ -98,9 +100,6 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ..sweep._run import run_sweep, summary
-    from ..sweep._spec import SweepSpec
-
     check_outputs((args.out, "output file", (".parquet",)),
                   (args.plot, "plot file", PLOT_SUFFIXES),
                   (args.histories, "histories file", (".h5", ".hdf5")))  # fmt: skip
@@ -111,6 +110,11 @@ def _run(args: argparse.Namespace) -> int:
         if key in vary:
             raise BadInput(f"--vary {key}: given twice")
         vary[key] = dist
+    check_keys(vary, "--vary")
+    check_params_command(args)
+    from ..sweep._run import run_sweep, summary
+    from ..sweep._spec import SweepSpec
+
     params, command = load_params_command(args)
     spec = SweepSpec(
         params, command, args.t1, vary, n=args.n, sampler=args.sampler, seed=args.seed,

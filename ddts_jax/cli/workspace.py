@@ -15,6 +15,7 @@ from ._common import (
     Subcommand,
     add_params_command,
     check_output_path,
+    check_params_command,
     csv_writer,
     figure_writer,
     load_params_command,
@@ -81,8 +82,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..analysis._workspace import Workspace, slice_poses, workspace
-
     if args.grid is None:
         slices = DEFAULT_SLICES
     else:
@@ -96,6 +95,9 @@ def run(args: argparse.Namespace) -> int:
                             (args.plot, "plot file", PLOT_SUFFIXES)):  # fmt: skip
         if path is not None:
             check_output_path(path, what, suf)
+    check_params_command(args)
+    from ..analysis._workspace import Workspace, slice_poses, workspace
+
     params, command = load_params_command(args)
     center = np.asarray(command.pose(0.0))
     results = []

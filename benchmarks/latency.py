@@ -1,0 +1,212 @@
+"""Time to first result: every CLI verb and the README's Python example, cold (empty
+compilation cache) and warm (the cache filled by the cold run), each in a fresh process,
+beside the floor every JAX program pays (`import jax; jax.numpy.zeros(1)`) measured in the
+same run.  Targets are ratios to that floor (issue "Time to first result").
+
+    python benchmarks/latency.py [--repeats 3] [--readme]
+
+Writes `benchmarks/latency.json`; `--readme` also puts the table into README.md between
+the `latency:start` / `latency:end` markers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "benchmarks" / "latency.json"
+FLOOR = [sys.executable, "-c", "import jax; jax.numpy.zeros(1).block_until_ready()"]
+DDTS = [sys.executable, "-m", "ddts_jax"]
+SIX_KEYS = ("hydraulics.beta_e", "hydraulics.K_c", "friction.B_p", "friction.F_f",
+            "servo.K_g", "table.m_T")  # fmt: skip
+
+#: (name, argv after `ddts`, target ratio to the floor when warm or None, cold target)
+VERBS = [
+    ("ddts --help", ["--help"], 0.5, None),
+    ("ddts simulate --t1 0.1 --out a.csv", ["simulate", "--t1", "0.1", "--out", "a.csv"], 3.0,
+     "half of 0.1"),
+    ("ddts simulate --out ddts_out.csv --plot ddts_out.png (10 s)",
+     ["simulate", "--out", "ddts_out.csv", "--plot", "ddts_out.png"], 4.0, None),
+    ("ddts modes --out modes.csv --plot modes.png",
+     ["modes", "--out", "modes.csv", "--plot", "modes.png"], 4.0, None),
+    ("ddts freqresp --axis x_I --amplitude 0.001 --method linear",
+     ["freqresp", "--axis", "x_I", "--amplitude", "0.001", "--method", "linear",
+      "--out", "bode.csv", "--plot", "bode.png"], 4.0, None),
+    ("ddts workspace --plot workspace.png", ["workspace", "--plot", "workspace.png"], 4.0, None),
+]  # fmt: skip
+
+
+def wall(argv, cwd, env, timeout=1800) -> tuple[float, int, str]:
+    t = time.perf_counter()
+    p = subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+    return time.perf_counter() - t, p.returncode, (p.stderr or "")[-400:]
+
+
+def readme_example() -> str:
+    text = (ROOT / "README.md").read_text()
+    m = re.search(r"## Python example\s+```python\n(.*?)```", text, re.S)
+    if not m:
+        raise SystemExit("README.md has no ```python block under '## Python example'")
+    return m.group(1)
+
+
+def make_identify_inputs(work: Path, env) -> list[str]:
+    """A 10 s, 1 kHz log of the reference facility and an initial file 10 % off on six keys."""
+    subprocess.run(DDTS + ["simulate", "--t1", "10", "--out", "log.csv"], cwd=work, env=env,
+                   check=True, capture_output=True)  # fmt: skip
+    subprocess.run(DDTS + ["params", "--write", "init.toml"], cwd=work, env=env, check=True,
+                   capture_output=True)  # fmt: skip
+    init = (work / "init.toml").read_text()
+    for key in SIX_KEYS:
+        name = key.split(".")[1]
+        m = re.search(rf"^({re.escape(name)}\s*=\s*)([-+0-9.eE]+)", init, re.M)
+        init = init[: m.start(2)] + repr(float(m.group(2)) * 1.1) + init[m.end(2):]
+    (work / "init.toml").write_text(init)
+    return ["identify", "--log", "log.csv", "--params", "init.toml", "--fit", ",".join(SIX_KEYS),
+            "--channels", "l_p,dp", "--max-iter", "30", "--out", "fitted.toml"]  # fmt: skip
+
+
+_ONE_RUN = """
+import time, jax
+jax.config.update("jax_enable_x64", True)
+import ddts_jax as d
+p, c = d.load_params(), d.load_command()
+d.simulate(p, c, 10.0).l_p.block_until_ready()
+ts = []
+for _ in range(3):
+    t = time.perf_counter(); d.simulate(p, c, 10.0).l_p.block_until_ready()
+    ts.append(time.perf_counter() - t)
+print(min(ts))
+"""
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3, help="warm repeats (median; default 3)")
+    ap.add_argument("--readme", action="store_true", help="update README.md's table")
+    ap.add_argument("--skip-identify", action="store_true", help="leave the identification out")
+    args = ap.parse_args()
+
+    work = Path(tempfile.mkdtemp(prefix="ddts_latency_"))
+    cache = work / "cache"
+    env = {**os.environ, "DDTS_CACHE_DIR": str(cache), "MPLBACKEND": "Agg"}
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    load0 = os.getloadavg()[0]
+    floors = [wall(FLOOR, work, env)[0] for _ in range(max(3, args.repeats))]
+    floor = statistics.median(floors)
+    rows = []
+
+    def measure(name, argv, target_warm=None, target_cold=None, cold=True):
+        shutil.rmtree(cache, ignore_errors=True)
+        cold_s, rc, err = wall(argv, work, env) if cold else (float("nan"), 0, "")
+        if rc != 0:
+            raise SystemExit(f"{name}: exit {rc}: {err}")
+        warm = []
+        for _ in range(args.repeats):
+            w, rc, err = wall(argv, work, env)
+            if rc != 0:
+                raise SystemExit(f"{name} (warm): exit {rc}: {err}")
+            warm.append(w)
+        row = {"name": name, "argv": argv, "cold_s": cold_s, "warm_s": statistics.median(warm),
+               "warm_all_s": warm, "cold_x_floor": cold_s / floor,
+               "warm_x_floor": statistics.median(warm) / floor,
+               "target_warm_x_floor": target_warm, "target_cold": target_cold}  # fmt: skip
+        rows.append(row)
+        print(f"{name:<62} cold {cold_s:7.2f} s  warm {row['warm_s']:7.2f} s  "
+              f"({row['warm_x_floor']:.2f}x floor)", flush=True)  # fmt: skip
+        return row
+
+    print(f"floor (import jax + one op): {floor:.2f} s (load {load0:.2f})", flush=True)
+    for name, argv, target, cold_target in VERBS:
+        measure(name, DDTS + argv, target, cold_target, cold=argv != ["--help"])
+    (work / "example.py").write_text(readme_example())
+    measure("README Python example", [sys.executable, "example.py"])
+
+    one = float(subprocess.run([sys.executable, "-c", _ONE_RUN], cwd=work, env=env, check=True,
+                               capture_output=True, text=True).stdout.split()[-1])  # fmt: skip
+    identify = None
+    if not args.skip_identify:
+        argv = make_identify_inputs(work, env)
+        identify = measure("ddts identify, six keys, 10 s 1 kHz log", DDTS + argv)
+        identify["x_one_10s_simulate_warm"] = identify["warm_s"] / one
+        identify["x_one_10s_simulate_cold"] = identify["cold_s"] / one
+
+    import jax
+
+    result = {
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "commit": subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
+                                 text=True).stdout.strip(),  # fmt: skip
+        "machine": platform.processor() or platform.machine(),
+        "cores": len(os.sched_getaffinity(0)),
+        "load_average_start": load0,
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "floor_s": floor,
+        "floor_all_s": floors,
+        "one_10s_simulate_after_compile_s": one,
+        "rows": rows,
+    }
+    OUT.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {OUT}")
+    if args.readme:
+        update_readme(result)
+    shutil.rmtree(work, ignore_errors=True)
+
+
+def table(result) -> str:
+    floor = result["floor_s"]
+    lines = [
+        f"Measured {result['date']} on {result['machine']}, {result['cores']} cores, load "
+        f"{result['load_average_start']:.2f} at start; jax {result['jax']}; commit "
+        f"{result['commit'][:10]} (`python benchmarks/latency.py`, `benchmarks/latency.json`). "
+        f"Floor = `python -c \"import jax; jax.numpy.zeros(1).block_until_ready()\"`: "
+        f"{floor:.2f} s.  Each command in a fresh process; cold = empty compilation cache, "
+        f"warm = median of the runs after it.",
+        "",
+        "| command | cold s | warm s | warm / floor | target |",
+        "|---|---:|---:|---:|---|",
+    ]
+    for r in result["rows"]:
+        target = []
+        if r["target_warm_x_floor"] is not None:
+            target.append(f"warm <= {r['target_warm_x_floor']:g}x floor")
+        if "x_one_10s_simulate_warm" in r:
+            target.append(f"warm {r['x_one_10s_simulate_warm']:.0f}x, cold "
+                          f"{r['x_one_10s_simulate_cold']:.0f}x one 10 s simulate "
+                          f"({result['one_10s_simulate_after_compile_s'] * 1e3:.0f} ms); "
+                          "targets 100x / 200x")  # fmt: skip
+        cold = "-" if r["cold_s"] != r["cold_s"] else f"{r['cold_s']:.2f}"
+        lines.append(f"| `{r['name']}` | {cold} | {r['warm_s']:.2f} | "
+                     f"{r['warm_x_floor']:.2f} | {'; '.join(target)} |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def update_readme(result) -> None:
+    path = ROOT / "README.md"
+    text = path.read_text()
+    start, end = "<!-- latency:start -->", "<!-- latency:end -->"
+    if start not in text:
+        raise SystemExit("README.md has no latency markers")
+    a, b = text.index(start) + len(start), text.index(end)
+    path.write_text(text[:a] + "\n" + table(result) + "\n" + text[b:])
+    print("updated README.md")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--table":  # print the table of the JSON
+        print(table(json.loads(OUT.read_text())))
+    else:
+        main()
