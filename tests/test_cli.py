@@ -115,13 +115,17 @@ def test_progress_bar_only_for_long_runs(monkeypatch, tmp_path, direct):
         return direct
 
     monkeypatch.setattr(ddts_jax, "simulate", fake_simulate)
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)  # a terminal
     assert main(["simulate", "--t1", "2"]) == 0
     assert main(["simulate", "--t1", "2.5", "--rate", "200"]) == 0
     assert main(["simulate"]) == 0
-    (t_a, kw_a), (t_b, kw_b), (t_c, kw_c) = calls
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)  # a log file
+    assert main(["simulate"]) == 0
+    (t_a, kw_a), (t_b, kw_b), (t_c, kw_c), (t_d, kw_d) = calls
     assert (t_a, kw_a["progress"], kw_a["throw"], kw_a["rate"]) == (2.0, False, False, 1000.0)
     assert (t_b, kw_b["progress"], kw_b["rate"]) == (2.5, True, 200.0)
     assert (t_c, kw_c["progress"], kw_c["rate"]) == (10.0, True, 1000.0)  # the defaults
+    assert (t_d, kw_d["progress"]) == (10.0, False)  # no bar when stderr is not a terminal
 
 
 # --- exit 1: the simulation fails -----------------------------------------------------------

@@ -21,6 +21,7 @@ from ._common import (
     figure_writer,
     load_params_command,
     positive_float,
+    say,
     write_outputs,
 )
 
@@ -94,6 +95,9 @@ def run(args: argparse.Namespace) -> int:
     methods = ("linear", "dwell") if args.method == "both" else (args.method,)
     bodes = []
     for m in methods:
+        what = (f"solving {len(f)} sine dwells at once (jax.vmap)" if m == "dwell"
+                else f"evaluating the linearised transfer function at {len(f)} frequencies")
+        say(f"{m}: {what} ...")
         try:
             bodes.append(frequency_response(params, command, args.axis, args.amplitude, f,
                                             method=m,

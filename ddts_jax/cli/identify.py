@@ -21,6 +21,7 @@ from ._common import (
     figure_writer,
     finite_float,
     positive_float,
+    say,
     write_outputs,
 )
 
@@ -154,6 +155,8 @@ def _run(args: argparse.Namespace) -> int:
         print(f"ddts identify: iteration {it}: loss {loss:.6e}, {text}", file=sys.stderr,
               flush=True)  # fmt: skip
 
+    say(f"fitting {len(keys)} key(s) to {len(logs)} log(s): the first iteration compiles the "
+        "residuals and their Jacobian (cached for later runs) ...")
     result = identify(
         logs, params, keys, channels=channels, sigma=sigma or None, bounds=bounds or None,
         commands=commands, optimizer=args.optimizer, max_iter=args.max_iter,

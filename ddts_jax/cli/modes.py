@@ -18,6 +18,7 @@ from ._common import (
     csv_writer,
     figure_writer,
     load_params_command,
+    say,
     write_outputs,
 )
 
@@ -84,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
     reason = stroke_violation(params, command.pose(args.t0))
     if reason is not None:
         raise BadInput(f"commanded pose at t0 = {args.t0:g} s is outside the workspace: {reason}")
+    say("linearising the closed loop at its equilibrium (jax.jacfwd; compiled once, then "
+        "cached) ...")
     model = linearize(params, command, args.t0, friction_band=not args.no_friction_band)
     rows = modes(model)
     band = "no friction band" if args.no_friction_band else "friction band included"

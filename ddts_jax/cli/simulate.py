@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from ._common import (
@@ -16,6 +17,7 @@ from ._common import (
     fail,
     figure_writer,
     positive_float,
+    say,
     source_name,
     write_outputs,
 )
@@ -102,9 +104,10 @@ def _run(args: argparse.Namespace) -> int:
 
     params = load_params(args.params)
     command = load_command(args.command)
-    sol = simulate(
-        params, command, args.t1, rate=args.rate, throw=False, progress=args.t1 > PROGRESS_AFTER
-    )
+    say(f"simulating t = 0 .. {args.t1:g} s (the first run on a machine compiles the solver, "
+        "later runs load it from the cache) ...")
+    progress = args.t1 > PROGRESS_AFTER and sys.stderr.isatty()
+    sol = simulate(params, command, args.t1, rate=args.rate, throw=False, progress=progress)
     n_steps = int(sol.stats["num_steps"])
     if int(sol.status) != 0:
         fail(f"simulation failed: {sol.reason()} at t = {float(sol.t_end):.6g} s")

@@ -19,6 +19,7 @@ from ._common import (
     csv_writer,
     figure_writer,
     load_params_command,
+    say,
     write_outputs,
 )
 
@@ -100,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
 
     params, command = load_params_command(args)
     center = np.asarray(command.pose(0.0))
+    say("solving the static leg forces on the pose grids ...")
     results = []
     for axes, ranges in slices:
         ks = [AXES.index(a) for a in axes]
