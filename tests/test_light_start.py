@@ -162,3 +162,22 @@ def test_library_errors_name_arguments_and_the_cli_names_flags():
     assert str(err) == "max_steps = 0: must be a positive integer"
     assert err.cli_message() == "--max-steps 0: must be a positive integer"
     assert ddts_jax.InputError("plain").cli_message() == "plain"
+
+
+def test_every_option_says_what_it_does_and_its_default():
+    import argparse
+
+    from ddts_jax.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    missing = []
+    for name, verb in sub.choices.items():
+        for action in verb._actions:
+            if not action.option_strings or action.dest == "help":
+                continue
+            text = action.help or ""
+            flag = isinstance(action, argparse._StoreTrueAction)
+            if not text or not (flag or action.required or "default" in text):
+                missing.append(f"{name} {action.option_strings[0]}")
+    assert not missing, missing

@@ -71,8 +71,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="linear (default), dwell or both")  # fmt: skip
     p.add_argument("--no-friction-band", action="store_true",
                    help="no coulomb friction (F_f = 0) in both methods")  # fmt: skip
-    p.add_argument("--out", metavar="FILE.csv", type=Path, default=None, help="write bode.csv")
-    p.add_argument("--plot", metavar="FILE.png", type=Path, default=None, help="Bode plot")
+    p.add_argument("--out", metavar="FILE.csv", type=Path, default=None,
+                   help="write the response table (CSV; default: none)")
+    p.add_argument("--plot", metavar="FILE", type=Path, default=None,
+                   help="Bode plot (.png, .pdf or .svg; default: none)")
 
 
 def run(args: argparse.Namespace) -> int:

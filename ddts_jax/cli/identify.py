@@ -69,7 +69,7 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
       help="initial facility parameter file; default the embedded reference facility")
     a("--command", metavar="FILE", type=Path, action="append", default=None,
       help="command file (TOML) replacing the logs' cmd_* columns: once for all logs, or "
-           "once per --log in order")
+           "once per --log in order (default: the cmd_* columns of each log)")
     a("--fit", metavar="KEY[,KEY]", required=True, help="parameter keys to fit")
     a("--channels", metavar="CH[,CH]", default=None,
       help="channel groups or columns to fit (l_p, ldot_p, p1, p2, dp, pose, or e.g. dp_3); "
@@ -77,9 +77,10 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--sigma", metavar="CH=VALUE[,...]", default=None,
       help="noise level per channel group or column (SI units); default estimated")
     a("--bounds", metavar="KEY=LO:HI", action="append", default=None,
-      help="keep a fitted key inside (LO, HI) (repeatable)")
+      help="keep a fitted key inside (LO, HI) (repeatable; default: unbounded, positive "
+           "keys kept positive by the log-space fit)")
     a("--map", metavar="OLD=NEW", action="append", default=None,
-      help="rename log channels, e.g. --map time=t,LVDT1=l_p_1 (repeatable)")
+      help="rename log channels, e.g. --map time=t,LVDT1=l_p_1 (repeatable; default: no renaming)")
     a("--optimizer", choices=("lm", "adam"), default="lm",
       help="lm: Levenberg-Marquardt (optimistix, default); adam: optax Adam")
     a("--max-iter", metavar="N", type=int, default=50, help="iteration budget (default 50)")
@@ -88,15 +89,18 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--learning-rate", metavar="LR", type=positive_float("1/step"), default=0.02,
       help="adam: initial step in log space (default 0.02, cosine schedule)")
     a("--skip", metavar="SECONDS", type=float, default=0.0,
-      help="leave the first SECONDS of each log out of the loss")
+      help="leave the first SECONDS of each log out of the loss (default 0)")
     a("--rate", metavar="HZ", type=positive_float("Hz"), default=None,
       help="grid rate; default the median sample rate of each log")
     a("--max-gap", metavar="SECONDS", type=positive_float("seconds"), default=None,
       help="longest gap bridged by interpolation; default 1.5 sample periods")
-    a("--out", metavar="FILE.toml", type=Path, default=None, help="write the fitted parameters")
-    a("--report", metavar="FILE.json", type=Path, default=None, help="write the JSON report")
+    a("--out", metavar="FILE.toml", type=Path, default=None,
+                   help="write the fitted parameters: the input file with only the fitted values "
+      "changed (default: none)")
+    a("--report", metavar="FILE.json", type=Path, default=None,
+                   help="write the JSON report (default: none)")
     a("--plot", metavar="FILE", type=Path, default=None,
-      help="save the fit figure (.png, .pdf or .svg)")  # fmt: skip
+      help="save the fit figure (.png, .pdf or .svg; default: none)")  # fmt: skip
 
 
 def _pairs(text: str | None, what: str) -> dict[str, str]:

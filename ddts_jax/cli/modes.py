@@ -62,11 +62,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="time at which the command's pose is taken, s (default 0)")  # fmt: skip
     p.add_argument("--no-friction-band", action="store_true",
                    help="linearise without the coulomb friction band (F_f = 0)")  # fmt: skip
-    p.add_argument("--out", metavar="FILE.csv", type=Path, default=None, help="write modes.csv")
-    p.add_argument("--plot", metavar="FILE.png", type=Path, default=None,
-                   help="eigenvalue map and damping against frequency")  # fmt: skip
+    p.add_argument("--out", metavar="FILE.csv", type=Path, default=None,
+                   help="write the modes table (CSV; default: none)")
+    p.add_argument("--plot", metavar="FILE", type=Path, default=None,
+                   help="figure (.png, .pdf or .svg): eigenvalue map and damping against "
+                        "frequency (default: none)")  # fmt: skip
     p.add_argument("--export", metavar="FILE.mat", type=Path, default=None,
-                   help="write the linear model (MATLAB .mat)")  # fmt: skip
+                   help="write the linear model (MATLAB .mat; default: none)")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:

@@ -38,7 +38,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--write", metavar="FILE.toml", type=Path, default=None,
                    help="write the embedded reference facility (or, with --command-keys, the "
                         "embedded sine command) with its comments to FILE.toml; refuses to "
-                        "overwrite unless --force")
+                        "overwrite unless --force (default: no file written)")
     p.add_argument("--force", action="store_true",
                    help="let --write overwrite an existing file")
 

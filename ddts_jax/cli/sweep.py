@@ -64,11 +64,18 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--t1", metavar="S", type=positive_float("seconds"), required=True,
                    help="horizon of every simulation, s")
     p.add_argument("--vary", metavar="KEY=DIST", type=_vary, action="append", required=True,
-                   help="a varied key and its distribution (repeat for several)")
+                   help="a varied key and its distribution (repeat for several; see below; "
+                        "'ddts params' lists the keys)")
     p.add_argument("--n", metavar="N", type=positive_int("--n"), default=None,
-                   help="draws from the non-grid distributions")
-    p.add_argument("--sampler", choices=("random", "lhs", "sobol"), default="random")
-    p.add_argument("--seed", metavar="S", type=int, default=0)
+                   help="draws from the non-grid distributions (default 1 when every key is "
+                        "a grid; otherwise required)")
+    p.add_argument("--sampler", choices=("random", "lhs", "sobol"), default="random",
+                   help="how the non-grid distributions are drawn: random (numpy PCG64), lhs "
+                        "(Latin hypercube) or sobol (scrambled Sobol'; n a power of 2 is "
+                        "balanced); default random")
+    p.add_argument("--seed", metavar="S", type=int, default=0,
+                   help="seed of the sampler: the same seed gives the same samples "
+                        "(default 0)")
     p.add_argument("--settle", metavar="S", type=non_negative_float("seconds"), default=None,
                    help="ignore t < S in the tracking-error metrics, s (default 1, or t1/2 "
                         "for runs shorter than 2 s)")
@@ -78,25 +85,37 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="samples per vmapped batch (default 32)")
     p.add_argument("--shared-step", action="store_true",
                    help="solve each chunk as one system with a shared step size "
-                        "(simulate_batch): ~1.5x faster; values then depend on the chunk "
-                        "within the tolerance; not with --gradients")
+                        "(simulate_batch): faster (benchmarks/sweep_results.json); values "
+                        "then depend on the chunk within the tolerance; not with --gradients "
+                        "(default: off, one adaptive step per sample)")
     p.add_argument("--max-steps", metavar="K", type=positive_int("--max-steps"), default=None,
                    help="solver step budget per sample (default 1500 t1 + 500)")
     p.add_argument("--gradients", action="store_true",
                    help="add d(rms_leg_error)/d(key) per sample (forward-mode autodiff)")
-    p.add_argument("--out", metavar="FILE.parquet", type=Path, required=True)
-    p.add_argument("--histories", metavar="FILE.h5", type=Path, default=None)
-    p.add_argument("--history-rate", metavar="HZ", type=positive_float("Hz"), default=None)
+    p.add_argument("--out", metavar="FILE.parquet", type=Path, required=True,
+                   help="results, one row per sample (required; see below); an interrupted "
+                        "sweep rerun with the same command resumes into it")
+    p.add_argument("--histories", metavar="FILE.h5", type=Path, default=None,
+                   help="also keep time histories in this HDF5 file (default: none; needs "
+                        "--history-rate)")
+    p.add_argument("--history-rate", metavar="HZ", type=positive_float("Hz"), default=None,
+                   help="sample rate of the histories, Hz; must divide --rate (default: none)")
     p.add_argument("--history-channels", metavar="LIST", default="pose,l_p,dp",
-                   help="comma-separated: pose, cmd_pose, l_p, ldot_p, l_c, p1, p2, dp")
-    p.add_argument("--engine", choices=("local", "dask"), default="local")
+                   help="comma-separated: pose, cmd_pose, l_p, ldot_p, l_c, p1, p2, dp "
+                        "(default pose,l_p,dp)")
+    p.add_argument("--engine", choices=("local", "dask"), default="local",
+                   help="local: this machine, --workers processes pinned one per core; dask: "
+                        "a Dask LocalCluster or --scheduler (default local)")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="an existing Dask scheduler (default: start a LocalCluster)")
     p.add_argument("--workers", metavar="K", type=positive_int("--workers"), default=1,
-                   help="worker processes (local: spawned; dask: LocalCluster workers)")
-    p.add_argument("--plot", metavar="FILE.png", type=Path, default=None,
-                   help="histograms of the metrics, scatter against each varied key")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")  # fmt: skip
+                   help="worker processes (local: spawned, one per core; dask: LocalCluster "
+                        "workers); default 1")
+    p.add_argument("--plot", metavar="FILE", type=Path, default=None,
+                   help="figure (.png, .pdf or .svg): metric distributions and their "
+                        "scatter against each varied key (default: none)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (there is none anyway when stderr is not a terminal)")
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -75,11 +75,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(default: the embedded sine command)",
     )
     p.add_argument("--grid", metavar="AXIS=LO:HI:N", action="append", default=None,
-                   help="one axis of a 2-D slice (give it twice); offsets from the centre")
+                   help="one axis of a 2-D slice (give it twice); offsets from the centre "
+                        "(default: three slices, see below)")
     p.add_argument("--out", metavar="FILE.csv", type=Path, default=None,
-                   help="write workspace.csv")  # fmt: skip
-    p.add_argument("--plot", metavar="FILE.png", type=Path, default=None,
-                   help="reachable region and static pressures per slice")  # fmt: skip
+                   help="write the grid table (CSV; default: none)")  # fmt: skip
+    p.add_argument("--plot", metavar="FILE", type=Path, default=None,
+                   help="figure (.png, .pdf or .svg): reachable region and static pressures "
+                        "per slice (default: none)")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
