@@ -2,11 +2,19 @@
 
 For 10 s of the default sine command on the reference facility: each candidate's worst leg
 length error against a tight reference (Dopri8, rtol 1e-12), its steps and its wall time
-after compilation (median of repeats).  Writes benchmarks/solver_choice.json.
+after compilation (median of repeats).  Writes benchmarks/solver_choice.json with the commit
+it ran on (and whether the working tree had uncommitted changes), the library versions, the
+device and the load average of the machine (wall times are only comparable within one file).
+
+Every candidate uses `simulate`'s step-size controller: diffrax `PIDController` with its
+default coefficients (pcoeff = 0, icoeff = 1, dcoeff = 0), i.e. an integral (I) controller.
 """
 
 import json
+import os
+import platform
 import statistics
+import subprocess
 import time
 from pathlib import Path
 
@@ -32,7 +40,34 @@ def run(params, command, solver, rtol):
     return sol, statistics.median(times)
 
 
+def _git(*args: str) -> str:
+    root = Path(__file__).resolve().parent
+    try:
+        return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def environment() -> dict:
+    """Where and on what the numbers were measured."""
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return {
+        "commit": _git("rev-parse", "HEAD"),
+        "dirty": status not in ("", "unknown"),
+        "jax": jax.__version__,
+        "diffrax": diffrax.__version__,
+        "device": str(jax.devices()[0]),
+        "cpu_count": os.cpu_count(),
+        "load_average_at_start": os.getloadavg(),
+        "machine": platform.platform(),
+        "step_size_controller": "diffrax.PIDController(rtol, atol) with default coefficients "
+                                "(pcoeff=0, icoeff=1, dcoeff=0): an integral controller",
+    }
+
+
 def main():
+    env = environment()
     params, command = d.load_params(), d.load_command()
     ref, _ = run(params, command, diffrax.Dopri8(), 1e-12)
     ref_lp = np.asarray(ref.l_p)
@@ -49,7 +84,9 @@ def main():
             print(f"{name:7s} rtol={rtol:.0e}  leg err {err:.2e} m  steps {row['steps']:6d} "
                   f"(rej {row['rejected']:4d})  wall {wall * 1e3:8.1f} ms", flush=True)
     out = Path(__file__).with_name("solver_choice.json")
-    out.write_text(json.dumps({"t1": T1, "reference": "Dopri8 rtol 1e-12", "rows": rows}, indent=1))
+    out.write_text(json.dumps({"t1": T1, "reference": "Dopri8 rtol 1e-12", **env,
+                               "load_average_at_end": os.getloadavg(), "rows": rows},
+                              indent=1) + "\n")
 
 
 if __name__ == "__main__":
