@@ -1,9 +1,13 @@
 """Shared fixtures.  Importing ddts_jax enables float64; fixtures are session-scoped so that
 compiled functions are reused across tests (compile time dominates a JAX test suite)."""
 
+import tomllib
+from dataclasses import dataclass
+from decimal import Decimal
 from pathlib import Path
 
 import jax
+import numpy as np
 import pytest
 
 import ddts_jax
@@ -11,6 +15,63 @@ import ddts_jax
 jax.config.update("jax_numpy_rank_promotion", "allow")
 
 DATA = Path(__file__).resolve().parent / "data"  # copies of shared/params files
+
+
+def _half_unit(printed: str) -> float:
+    """Half a unit in the last printed digit: "0.40" -> 0.005, "601" -> 0.5, "8e4" -> 5e3."""
+    return 0.5 * 10.0 ** Decimal(printed).as_tuple().exponent
+
+
+@dataclass(frozen=True)
+class Reference:
+    """One entry of tests/data/reference_values.toml: the value as printed by its source,
+    its unit, the tolerance that precision gives, and where it comes from."""
+
+    name: str
+    value: float | np.ndarray
+    tolerance: float | np.ndarray
+    unit: str
+    source: str
+    quote: str
+
+    def check(self, got, scale: float = 1.0) -> None:
+        """Assert |got / scale - value| <= tolerance (elementwise); `scale` converts the
+        code's SI value to the reference's unit (e.g. 1e-3 for m -> mm, 1e6 for Pa -> MPa)."""
+        got = np.asarray(got, dtype=float) / scale
+        err = np.abs(got - self.value)
+        if np.ndim(self.value):  # a printed row: one value per entry (a scalar: any shape)
+            assert got.shape == np.shape(self.value), (self.name, got.shape)
+        assert np.all(err <= self.tolerance * (1 + 1e-9)), (
+            f"{self.name}: got {np.round(got, 6).tolist()} {self.unit}, {self.source} gives "
+            f"{np.asarray(self.value).tolist()} +- {np.asarray(self.tolerance).tolist()} "
+            f"({self.quote!r})")
+
+
+def load_references(path: Path = DATA / "reference_values.toml") -> dict[str, Reference]:
+    with open(path, "rb") as f:
+        table = tomllib.load(f)
+    out = {}
+    for name, e in table.items():
+        printed = e["printed"]
+        many = isinstance(printed, list)
+        items = printed if many else [printed]
+        value = np.array([float(x) for x in items]) if many else float(printed)
+        if "tolerance" in e:  # an explicit tolerance (a number, or one per printed value)
+            if "why" not in e:
+                raise ValueError(f"{path}: [{name}] overrides the tolerance without a 'why'")
+            tol = np.asarray(e["tolerance"], dtype=float)
+            if tol.ndim and tol.shape != np.shape(value):
+                raise ValueError(f"{path}: [{name}] needs one tolerance per printed value")
+        else:
+            tol = np.array([_half_unit(x) for x in items]) if many else _half_unit(printed)
+        out[name] = Reference(name, value, tol, e["unit"], e["source"], e["quote"])
+    return out
+
+
+@pytest.fixture(scope="session")
+def ref() -> dict[str, Reference]:
+    """The reference values of tests/data/reference_values.toml, by name."""
+    return load_references()
 
 
 @pytest.fixture(scope="session")

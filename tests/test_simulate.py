@@ -76,7 +76,19 @@ def test_vector_field_zero_at_initial_state(params, static_command, y0):
     assert scaled < 1e-6
 
 
-def test_static_command_holds_table_still(params, static_command, y0):
+def test_static_equilibrium_matches_reference(params, command, y0, ref):
+    """l_p, p1 = -p2 of the closed-loop equilibrium against model-notes 5 (independent
+    implementation), at the precision the notes print (tests/data/reference_values.toml)."""
+    l_p = np.asarray(ddts_jax.actuator_lengths(params, y0.pose))
+    print(f"equilibrium l_p = {np.round(l_p, 6).tolist()} m, p1 = {np.asarray(y0.p1).tolist()} Pa")
+    ref["equilibrium_l_p"].check(l_p.mean())  # one figure for six legs (see the data file)
+    ref["equilibrium_p1"].check(np.asarray(y0.p1), scale=1e6)
+    ref["equilibrium_p1"].check(-np.asarray(y0.p2), scale=1e6)
+    # the droop of the equilibrium itself (the static run below checks that it holds)
+    ref["leakage_droop"].check(float(y0.pose[0] - command.pose(0.0)[0]), scale=1e-3)
+
+
+def test_static_command_holds_table_still(params, static_command, y0, ref):
     sol = ddts_jax.simulate(params, static_command, 5.0)
     drift = np.abs(np.asarray(sol.pose) - np.asarray(y0.pose)).max()
     dl = np.abs(np.asarray(sol.l_p) - np.asarray(sol.l_p[0])).max()
@@ -86,7 +98,7 @@ def test_static_command_holds_table_still(params, static_command, y0):
     assert dl < 1e-9
     # the table sits below the command by the leakage droop (model-notes 4.8: 0.40 mm)
     droop = float(sol.pose[-1, 0] - static_command.x0[0])
-    assert 0.3e-3 < droop < 0.5e-3, droop
+    ref["leakage_droop"].check(droop, scale=1e-3)
 
 
 # --------------------------------------------------------------- (b) accuracy against scipy
@@ -357,6 +369,47 @@ def test_solution_channels(params, command, short_run):
     assert np.abs(fd - ldot).max() < 1e-3 * np.abs(ldot).max()
     # the table tracks the command (mm level)
     assert np.abs(np.asarray(sol.l_p - sol.l_c)).max() < 5e-3
+
+
+# T_TRACK s sampled so that the output has as many samples as the T_SHORT runs at 1000 Hz:
+# the solve compiled for `short_run` is reused (only the shape of the output times is static).
+T_TRACK = 4.0
+TRACK_RATE = round(T_SHORT * 1000) / T_TRACK  # 75 Hz; the maxima agree with 1 kHz to 1e-6 m
+
+
+def _tracking(params, command, delta):
+    cmd = eqx.tree_at(lambda c: c.delta, command, jnp.asarray(delta, dtype=jnp.float64))
+    sol = ddts_jax.simulate(params, cmd, T_TRACK, rate=TRACK_RATE, throw=False)
+    assert int(sol.status) == STATUS_OK
+    late = np.asarray(sol.t) >= 2.0  # after the start-up transient
+    leg = np.abs(np.asarray(sol.l_p - sol.l_c))[late].max()
+    cg = np.linalg.norm(np.asarray(sol.pose[:, :3] - sol.cmd_pose[:, :3]), axis=1)[late].max()
+    return sol, leg, cg
+
+
+def test_tracking_errors_match_reference(params, branches_off, command, short_run, ref):
+    """0.05 m / 0.5 Hz sines of one axis from the equilibrium (default tolerances): the
+    largest leg error |l_p - l_c| and c.g. position error after 2 s, the common-mode
+    pressure swing, against the independent implementation (model-notes 5)."""
+    heave, lateral = [0.05, 0, 0, 0, 0, 0], [0, 0.05, 0, 0, 0, 0]
+    sol, leg, cg = _tracking(params, command, heave)
+    common = np.abs(np.asarray(sol.p1 + sol.p2)).max()
+    _, leg_lat, _ = _tracking(params, command, lateral)
+    _, leg_off, _ = _tracking(branches_off, command, heave)
+    print(f"tracking after 2 s: heave leg {leg * 1e3:.4f} mm, c.g. {cg * 1e3:.4f} mm, "
+          f"|p1 + p2| {common / 1e6:.3f} MPa; lateral leg {leg_lat * 1e3:.4f} mm; "
+          f"branches off heave leg {leg_off * 1e3:.4f} mm")
+    ref["tracking_heave_leg_error"].check(leg, scale=1e-3)
+    ref["tracking_heave_cg_error"].check(cg, scale=1e-3)
+    ref["tracking_lateral_leg_error"].check(leg_lat, scale=1e-3)
+    ref["tracking_branches_off_heave_leg_error"].check(leg_off, scale=1e-3)
+    ref["tracking_heave_common_mode_swing"].check(common, scale=1e6)
+    # strokes: the default sine command (all four axes) spans the printed range
+    full = ddts_jax.simulate(params, command, T_TRACK, rate=TRACK_RATE, throw=False)
+    l_p = np.asarray(full.l_p)
+    ref["tracking_stroke_range"].check([l_p.min(), l_p.max()])
+    lo, hi = ref["tracking_stroke_range"].value
+    assert lo < np.asarray(sol.l_p).min() and np.asarray(sol.l_p).max() < hi
 
 
 def test_solver_failure_reported_and_raised(params, command):
