@@ -3,9 +3,11 @@
 Each result is checked against something computed another way: the Jacobian against finite
 differences, the DC gain against the implicit derivative of the equilibrium, the proper state
 space against the transfer function with input derivatives (and scipy.signal), the open-loop
-table modes against the undamped problem eig(K_h, M) of Merritt's oil-column stiffness, both
-against the independent implementation's numbers (model-notes section 5), and the linear
-frequency response against nonlinear sine dwells (one vmapped simulate).
+table modes against the undamped problem eig(K_h, M) of Merritt's oil-column stiffness, the
+modes and eigenvalues against the independent implementation's numbers (model-notes section
+5, in tests/data/reference_values.toml at the precision printed there), the workspace against
+scipy's rotations and the independent NumPy port, and the linear frequency response against
+nonlinear sine dwells (one vmapped simulate).
 """
 
 from __future__ import annotations
@@ -35,10 +37,6 @@ from ddts_jax.analysis import (
 )
 from ddts_jax.analysis._freqresp import Bode, fit_sinusoid
 from ddts_jax.analysis._linearize import HeldCommand
-
-#: model-notes section 5 (independent implementation)
-OPEN_LOOP_HZ = np.array([8.00, 8.00, 13.95, 22.14, 23.56, 23.86])
-CLOSED_LOOP_HZ = np.array([9.2, 9.2, 14.8, 23.6, 25.0, 25.4])
 
 
 @pytest.fixture(scope="module")
@@ -154,28 +152,48 @@ def test_mode_table_is_complete_and_consistent(lin, rows):
     assert all(abs(m.frequency_hz - 47.8) < 1.5 for m in bend)
 
 
-def test_closed_loop_table_modes_match_reference(params, lin, rows):
+def test_closed_loop_table_modes_match_reference(params, lin, rows, ref):
     f_ol, _ = oil_column_modes(params, lin.x_eq[:6])
     tm = table_modes(rows, f_ol)
     got = np.array([m.frequency_hz for m in tm])
-    np.testing.assert_allclose(got, CLOSED_LOOP_HZ, rtol=0.01)
+    z = np.array([m.damping_ratio for m in tm])
+    print("closed-loop table modes", np.round(got, 4).tolist(), "Hz, zeta", np.round(z, 4).tolist())
+    ref["closed_loop_table_modes"].check(got)
     assert [m.axis for m in tm][2:] == ["phi", "x_I", "theta", "psi"]
     assert {m.axis for m in tm[:2]} == {"y_I", "z_I"}
-    z = np.array([m.damping_ratio for m in tm])
-    assert np.all((0.25 <= z) & (z <= 0.62))  # model-notes: zeta 0.25-0.61
+    ref["closed_loop_table_damping_range"].check([z.min(), z.max()])
 
 
-def test_open_loop_modes_match_oil_column_problem(params, command, lin):
+def test_valve_modes_and_largest_eigenvalue_match_reference(lin, rows, ref):
+    """The six closed-loop valve modes (dominated by the valve-flow states) and the fastest
+    eigenvalue of the Jacobian at y0 (which sets the explicit solver's step)."""
+    valve = [m for m in rows if m.group in ("Q0", "Qdot0") and m.imag > 0]
+    f = np.array([m.frequency_hz for m in valve])
+    z = np.array([m.damping_ratio for m in valve])
+    lam = np.abs(np.linalg.eigvals(lin.A)).max()
+    print(f"valve modes {np.round(f, 3).tolist()} Hz, zeta {np.round(z, 4).tolist()}; "
+          f"max |lambda| = {lam:.3f} 1/s")
+    assert len(valve) == 6
+    ref["valve_mode_frequency"].check(f)
+    ref["valve_mode_damping"].check(z)
+    ref["largest_eigenvalue_magnitude"].check(lam)
+
+
+def test_open_loop_modes_match_oil_column_problem(params, command, lin, ref):
     """Loop opened, valve blocked, no leakage, no friction band, rigid actuators: the table
-    modes of the 90-state Jacobian against eig(K_h, M66) (the difference: geometric stiffness
-    of the static leg forces and the viscous damping B_p), both against model-notes 5."""
+    modes of the 90-state Jacobian against model-notes 5 (at the printed 0.01 Hz) and against
+    eig(K_h, M66) (the difference: geometric stiffness of the static leg forces and the
+    viscous damping B_p)."""
     f_km, _ = oil_column_modes(params, lin.x_eq[:6])
-    np.testing.assert_allclose(f_km, OPEN_LOOP_HZ, rtol=3e-3)
     rigid = eqx.tree_at(lambda q: q.model, params, ModelOptions(bending=False))
     x_eq = linearize(rigid, command).x_eq
     ol = linearize(open_loop(rigid), command, friction_band=False, x_eq=x_eq)
     tm = table_modes(modes(ol), f_km)
-    np.testing.assert_allclose([m.frequency_hz for m in tm], f_km, rtol=2e-3)
+    got = np.array([m.frequency_hz for m in tm])
+    print("open-loop table modes", np.round(got, 4).tolist(), "Hz; eig(K_h, M66)",
+          np.round(f_km, 4).tolist())
+    ref["open_loop_table_modes"].check(got)
+    np.testing.assert_allclose(got, f_km, rtol=2e-3)
     assert all(m.damping_ratio < 0.01 for m in tm)  # only B_p left
     # with the friction band the same modes are much more damped
     ol_band = linearize(open_loop(rigid), command, friction_band=True, x_eq=x_eq)
@@ -252,25 +270,45 @@ def test_dwell_matches_linear_response(params, command):
 
 
 def test_workspace_reachability_and_static_forces(params, command):
+    """Leg lengths from scipy's rotations, reachability from those lengths, the static forces
+    by the force and moment balance, and the pressures against the independent NumPy port
+    (benchmarks/baselines/numpy_model.py, written from the model notes) at each pose."""
+    import sys
+    from pathlib import Path
+
+    from scipy.spatial.transform import Rotation
+
+    root = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root / "benchmarks" / "baselines"))
+    import numpy_model as npm
+
     center = np.asarray(command.pose(0.0))
     far = center + np.array([0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
     tilt = center + np.array([0.1, 0.0, 0.2, 0.1, 0.0, -0.05])
     ws = workspace(params, np.stack([center, far, tilt]))
     assert ws.reachable.tolist() == [True, False, True]
-    np.testing.assert_allclose(ws.l_p, ddts_jax.actuator_lengths(params, ws.poses), rtol=1e-14)
-    lo, hi = float(params.actuator.l_0), float(params.actuator.l_0 + params.actuator.l_pm)
-    np.testing.assert_allclose(ws.margin, np.minimum(ws.l_p - lo, hi - ws.l_p).min(1))
-    # the leg forces hold the table: sum F_i (unit leg vector) = -m_T g along x_I, no moment
     m_T, g = float(params.table.m_T), float(params.table.g)
     r_a, floor = np.asarray(params.geometry.r_a), np.asarray(params.geometry.floor_joints)
-    from scipy.spatial.transform import Rotation
-
-    for pose, F in zip(ws.poses, ws.force):
+    lo, hi = float(params.actuator.l_0), float(params.actuator.l_0 + params.actuator.l_pm)
+    hyd = params.hydraulics
+    P = npm.load_facility(root / "ddts_jax" / "data" / "ddts_reference.toml")
+    C = npm.load_command(root / "ddts_jax" / "data" / "command_sine.toml")
+    for k, (pose, F) in enumerate(zip(ws.poses, ws.force)):
         A = Rotation.from_euler("YZX", pose[3:]).as_matrix()
         top = pose[:3] + r_a @ A.T
-        e = (top - floor) / np.linalg.norm(top - floor, axis=1, keepdims=True)
+        l_p = np.linalg.norm(top - floor, axis=1)
+        np.testing.assert_allclose(ws.l_p[k], l_p, rtol=1e-14)
+        assert ws.margin[k] == pytest.approx(min((l_p - lo).min(), (hi - l_p).min()), abs=1e-13)
+        assert ws.reachable[k] == bool(np.all((lo <= l_p) & (l_p <= hi)))
+        # the leg forces hold the table: sum F_i (unit leg vector) = -m_T g along x_I, no moment
+        e = (top - floor) / l_p[:, None]
         np.testing.assert_allclose((F[:, None] * e).sum(0), [-m_T * g, 0, 0], atol=1e-6)
         moment = np.cross(top - pose[:3], F[:, None] * e).sum(0)
         np.testing.assert_allclose(moment, 0.0, atol=1e-6)
+        # eq 41 at rest (no friction): F = A_1 p1 - A_2 p2
+        np.testing.assert_allclose(F, float(hyd.A_1) * ws.p1[k] - float(hyd.A_2) * ws.p2[k], rtol=1e-13)
+        # the independent port's rest state at this pose (p1, p2 at 36:42, 42:48)
+        y = npm._rest_at_pose(pose, P, C)
+        np.testing.assert_allclose(ws.p1[k], y[36:42], rtol=1e-10)
+        np.testing.assert_allclose(ws.p2[k], y[42:48], rtol=1e-10)
     assert np.all(ws.force[0] > 0)  # F_p > 0 pushes: the legs hold the table up
-    np.testing.assert_allclose(ws.p2, -ws.p1)

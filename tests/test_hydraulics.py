@@ -163,7 +163,8 @@ def test_pressure_rates_eq40(params):
     np.testing.assert_allclose(got[1], ref2, rtol=1e-12)
 
 
-def test_coulomb_coefficient_eq43(params):
+def test_coulomb_coefficient_eq43(params, ref):
+    viscous = ref["coulomb_band_viscous"].value  # (`ref` is reused below for eq 43)
     fr = params.friction
     v_bw = float(fr.v_bw)
     v = np.array(
@@ -190,7 +191,7 @@ def test_coulomb_coefficient_eq43(params):
     np.testing.assert_allclose(F, F_ref, rtol=1e-14)
     # inside the band: viscous F_f / v_bw (model-notes 4.9: 8e4 N s/m)
     dF = jax.grad(lambda x: piston_force(hyd, fr, x, 0.0, 0.0))(0.0)
-    assert float(dF) == pytest.approx(-(float(fr.B_p) + 8e4), rel=1e-14)
+    assert float(dF) == pytest.approx(-(float(fr.B_p) + viscous), rel=1e-14)
 
 
 def _k_e_unsimplified(params, l_p):
@@ -229,13 +230,14 @@ def test_lateral_stiffness_eq35(params):
     assert np.all(k <= k_r * (1 + 1e-12))  # the cylinder's rotation relieves the rod
 
 
-def test_bending_frequencies_listed_in_notes(params):
+def test_bending_frequencies_listed_in_notes(params, ref):
     """f_e = sqrt(k_e/m_q)/(2 pi) = 112.8 / 64.1 / 47.8 / 39.7 / 34.9 Hz (model-notes 5)."""
-    l = jnp.asarray(STROKES)
+    l = jnp.asarray(ref["bending_strokes"].value)
     k = lateral_stiffness(params.actuator, l)
     _, m_q = actuator_inertia(params.actuator, l)
     f_e = np.sqrt(np.asarray(k) / float(m_q)) / (2 * np.pi)
-    np.testing.assert_allclose(f_e, [112.8, 64.1, 47.8, 39.7, 34.9], atol=0.051)
+    print("f_e", np.round(f_e, 4).tolist(), "Hz")
+    ref["bending_frequencies"].check(f_e)
 
 
 def test_actuator_inertia_eqs30_33(params):
