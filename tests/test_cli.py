@@ -187,16 +187,16 @@ def test_output_is_a_directory_exit_2(tmp_path, capsys):
     assert os.listdir(tmp_path / "d.csv") == []
 
 
-@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root can write anywhere")
 def test_unwritable_folder_exit_2(tmp_path, capsys):
-    folder = tmp_path / "ro"
-    folder.mkdir()
-    folder.chmod(0o500)
-    try:
-        assert main(["simulate", "--t1", T1, "--out", str(folder / "x.csv")]) == 2
-        assert "not writable" in _stderr_line(capsys)
-    finally:
-        folder.chmod(0o700)
+    """An output folder that cannot take the file.  A read-only folder does not do it for
+    root (who may write anywhere), so the folder is a regular file: no user can create
+    `a_file/x.csv` (ENOTDIR), whatever their permissions."""
+    folder = tmp_path / "a_file"
+    folder.write_text("not a folder")
+    assert main(["simulate", "--t1", T1, "--out", str(folder / "x.csv")]) == 2
+    line = _stderr_line(capsys)
+    assert str(folder) in line and re.search(r"not writable|does not exist|not a (folder|directory)", line), line
+    assert os.listdir(tmp_path) == ["a_file"] and folder.read_text() == "not a folder"
 
 
 def test_no_subcommand_exit_2(capsys):

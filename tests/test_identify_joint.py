@@ -1,6 +1,11 @@
 """Joint fit of two noisy logs with dropouts (each log its own command): the truth lies in
 the reported 95 % intervals, the standard errors match the Cramer-Rao bound, and the fit
-is as good as the noise allows."""
+is as good as the noise allows.
+
+The Cramer-Rao bound is computed here without the identification code: the Fisher
+information sum (ds/dp)^2 / sigma^2 over the unmasked samples of both logs, with the
+sensitivities ds/dp of the simulated channels by central differences of `simulate` at the
+true parameters."""
 
 import numpy as np
 import pytest
@@ -15,10 +20,14 @@ KEYS = ("hydraulics.beta_e", "friction.B_p", "servo.K_g")
 NOISE = {"l_p": 1e-5, "dp": 5e3}
 
 
-def noisy_log(params, command, path, seed):
+def table_command(command):
     t = np.arange(int(T1 * RATE) + 1) / RATE
-    table = ddts.TableCommand.from_samples(t, np.stack([np.asarray(command.pose(x)) for x in t]))
+    return ddts.TableCommand.from_samples(t, np.stack([np.asarray(command.pose(x)) for x in t]))
+
+
+def noisy_log(params, table, path, seed):
     sol = ddts.simulate(params, table, T1, rate=RATE)
+    t = np.asarray(sol.t)
     rng = np.random.default_rng(seed)
     noisy = eqx.tree_at(lambda s: (s.l_p, s.dp), sol,
                         (sol.l_p + NOISE["l_p"] * rng.standard_normal(sol.l_p.shape),
@@ -34,16 +43,46 @@ def joint(params, command, tmp_path_factory):
     folder = tmp_path_factory.mktemp("joint")
     other = eqx.tree_at(lambda c: (c.omega_c, c.delta), command,
                         (1.7 * command.omega_c, -0.8 * command.delta))
-    logs = [noisy_log(params, command, folder / "a.csv", 1),
-            noisy_log(params, other, folder / "b.parquet", 2)]
+    tables = [table_command(command), table_command(other)]
+    logs = [noisy_log(params, tables[0], folder / "a.csv", 1),
+            noisy_log(params, tables[1], folder / "b.parquet", 2)]
     start = params
     for k, f in zip(KEYS, (0.8, 1.25, 0.9)):
         start = ddts.set_value(start, k, float(ddts.get_value(params, k)) * f)
-    return logs, identify(logs, start, KEYS, channels=("l_p", "dp"), sigma=NOISE, max_iter=30)
+    result = identify(logs, start, KEYS, channels=("l_p", "dp"), sigma=NOISE, max_iter=30)
+    return logs, tables, result
+
+
+@pytest.fixture(scope="module")
+def fisher(params, joint):
+    """Fisher information (p, p) of each log in the physical parameters, from central
+    differences (relative step 1e-3) of `simulate` on the unmasked samples, weighted
+    1/sigma^2.  At the default rtol (the solve `noisy_log` compiled) the bound agrees with one
+    from rtol 1e-10 to 1e-4 relative (measured), for 1/25 of the time."""
+    logs, tables, _ = joint
+    out = []
+    for log, table in zip(logs, tables):
+        mask = np.stack([log.masks[f"l_p_{i}"] for i in range(1, 7)], axis=1)
+
+        def channels(p):
+            sol = ddts.simulate(p, table, T1, rate=RATE)
+            l_p = np.where(mask, np.asarray(sol.l_p), 0.0) / NOISE["l_p"]
+            return np.concatenate([l_p.ravel(), np.asarray(sol.dp).ravel() / NOISE["dp"]])
+
+        S = []
+        for k in KEYS:
+            x = float(ddts.get_value(params, k))
+            h = 1e-3 * x
+            up = channels(ddts.set_value(params, k, x + h))
+            down = channels(ddts.set_value(params, k, x - h))
+            S.append((up - down) / (2 * h))
+        S = np.stack(S, axis=1)
+        out.append(S.T @ S)
+    return out
 
 
 def test_joint_fit_truth_in_intervals(params, joint):
-    logs, result = joint
+    logs, _, result = joint
     truth = np.array([float(ddts.get_value(params, k)) for k in KEYS])
     assert result.converged
     assert len(result.info["logs"]) == 2 and all(i["masked"] >= 5 for i in result.info["logs"])
@@ -58,14 +97,22 @@ def test_joint_fit_truth_in_intervals(params, joint):
     assert result.rms_before["dp"] > 3 * NOISE["dp"]
 
 
-def test_joint_fit_beats_a_single_log(params, joint):
-    """Two logs carry more information than one: each standard error is smaller than the
-    Cramer-Rao bound of the first log alone, from that log's rows of the joint Jacobian."""
-    logs, result = joint
-    n_a = logs[0].n * 12
-    J_a = result.jacobian[:n_a]
-    crb_a = np.sqrt(np.diag(np.linalg.inv(J_a.T @ J_a)))
-    se_theta = np.sqrt(np.diag(result.covariance))
-    assert np.all(se_theta < crb_a)
+def test_standard_errors_match_the_cramer_rao_bound(joint, fisher):
+    """The reported standard errors are the Cramer-Rao bound of the joint data (independent
+    sensitivities, see the module docstring), scaled by the fit's residual variance factor
+    s^2 (identify estimates the noise level from the residuals).  The fit's Jacobian is taken
+    at the estimate and the bound at the truth, about one standard error apart; measured
+    agreement 1e-4 relative, asserted 2e-3."""
+    logs, _, result = joint
+    crb_joint = np.sqrt(np.diag(np.linalg.inv(fisher[0] + fisher[1])))
+    crb_a = np.sqrt(np.diag(np.linalg.inv(fisher[0])))
+    print("std_error", result.std_error, "s2", result.s2)
+    print("CRB joint", crb_joint, "CRB log a alone", crb_a)
+    np.testing.assert_allclose(result.std_error, np.sqrt(result.s2) * crb_joint, rtol=2e-3)
+    # the second log adds information: the test above could tell a fit that ignored it
+    assert np.all(crb_joint < 0.9 * crb_a)
     np.testing.assert_allclose(result.correlation, result.correlation.T)
     assert np.all(np.abs(result.correlation) <= 1.0)
+    corr = np.linalg.inv(fisher[0] + fisher[1])
+    corr = corr / np.outer(crb_joint, crb_joint)
+    np.testing.assert_allclose(result.correlation, corr, atol=2e-3)

@@ -1,6 +1,8 @@
 """`ddts sweep` on the command line: a full run (Parquet, histories, plot, summary, resume of
 a finished run) and every kind of bad input (exit 2, one line, nothing written)."""
 
+import re
+
 import h5py
 import numpy as np
 import pyarrow.parquet as pq
@@ -79,21 +81,18 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, ex
 @pytest.mark.parametrize("out, message", [
     ("missing/s.parquet", "does not exist"),
     ("s.csv", "unknown format"),
-    ("ro/s.parquet", "not writable"),
+    # a folder that is a regular file: nobody, root included, can create a file under it
+    # (a chmod 0o500 folder stops only non-root users)
+    ("a_file/s.parquet", r"not writable|does not exist|not a (folder|directory)"),
 ])
 def test_unwritable_output_exits_2(tmp_path, capsys, out, message):
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
-    try:
-        if message == "not writable" and (ro / "x").parent.stat() and __import__("os").access(ro, 2):
-            pytest.skip("running as a user that can write anywhere")
-        assert main(BASE + VARY + ["--n", "2", "--out", str(tmp_path / out)]) == 2
-        err = capsys.readouterr().err.strip()
-        assert len(err.splitlines()) == 1 and message in err, err
-        assert [p.name for p in tmp_path.iterdir()] == ["ro"] and list(ro.iterdir()) == []
-    finally:
-        ro.chmod(0o700)
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    assert main(BASE + VARY + ["--n", "2", "--out", str(tmp_path / out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and re.search(message, err), err
+    assert [p.name for p in tmp_path.iterdir()] == ["a_file"]
+    assert blocker.read_text() == "not a folder"
 
 
 def test_a_different_sweep_against_an_existing_output_is_refused(tmp_path, capsys):

@@ -2,6 +2,9 @@
 
 Usage:  python benchmarks/baselines/check_baselines.py [--long]
 
+Exit status 0 when every PASS/FAIL check passes, 1 when one fails (the timings are printed,
+not checked).
+
 (a) numpy_model.vector_field vs numba_model.vector_field_nb at 20 random states near rest
     (reference facility, sine command; plus a few extra configurations),
 (b) dense 18x18 mass-matrix solve vs the Schur-complement solve,
@@ -25,11 +28,12 @@ import numpy_model as nm  # noqa: E402
 import numba_model as nb  # noqa: E402
 from numba import njit  # noqa: E402
 
-PAR = "/work/shared/params"
-FAC_REF = os.path.join(PAR, "ddts_reference.toml")
-FAC_OFF = os.path.join(PAR, "ddts_branches_off.toml")
-CMD_SINE = os.path.join(PAR, "command_sine.toml")
-CMD_CV = os.path.join(PAR, "command_constant_velocity.toml")
+# the repository's copies of the facility and command files (benchmarks/baselines -> root)
+ROOT = os.path.dirname(os.path.dirname(HERE))
+FAC_REF = os.path.join(ROOT, "ddts_jax", "data", "ddts_reference.toml")
+FAC_OFF = os.path.join(ROOT, "tests", "data", "ddts_branches_off.toml")
+CMD_SINE = os.path.join(ROOT, "ddts_jax", "data", "command_sine.toml")
+CMD_CV = os.path.join(ROOT, "tests", "data", "command_constant_velocity.toml")
 SCALE = nm.typical_scale()
 
 
@@ -322,7 +326,8 @@ def main(long_run=False):
     print(f"   (c) 2 s sine: SciPy RK45 {t_sp:.2f} s vs numba DP5 {t_nb*1e3:.1f} ms, "
           f"leg-length diff {dlp:.1e} m")
     print(f"   (d) numba vector field {t_in/1e3:.3f} us/call")
+    return ok_a
 
 
 if __name__ == "__main__":
-    main(long_run="--long" in sys.argv)
+    sys.exit(0 if main(long_run="--long" in sys.argv) else 1)
