@@ -140,7 +140,8 @@ class SweepSpec:
       the metrics (Hz).
     - `chunk`: samples per vmapped batch (the last batch is padded, so one compile serves all).
     - `shared_step`: solve each chunk with `simulate_batch` (one step size shared by the
-      chunk's samples, about 1.5x the throughput) instead of `jax.vmap(simulate)`.  A
+      chunk's samples; higher throughput, measured in benchmarks/sweep_results.json, rows
+      with `shared_step` true and false) instead of `jax.vmap(simulate)`.  A
       sample's values then depend on its chunk-mates within the tolerance, and a failure
       time is located to about rtol seconds; not available with gradients.
     - `max_steps`: solver step budget per sample (default 1500 per simulated second + 500).
