@@ -306,7 +306,8 @@ def test_workspace_reachability_and_static_forces(params, command):
         moment = np.cross(top - pose[:3], F[:, None] * e).sum(0)
         np.testing.assert_allclose(moment, 0.0, atol=1e-6)
         # eq 41 at rest (no friction): F = A_1 p1 - A_2 p2
-        np.testing.assert_allclose(F, float(hyd.A_1) * ws.p1[k] - float(hyd.A_2) * ws.p2[k], rtol=1e-13)
+        F_41 = float(hyd.A_1) * ws.p1[k] - float(hyd.A_2) * ws.p2[k]
+        np.testing.assert_allclose(F, F_41, rtol=1e-13)
         # the independent port's rest state at this pose (p1, p2 at 36:42, 42:48)
         y = npm._rest_at_pose(pose, P, C)
         np.testing.assert_allclose(ws.p1[k], y[36:42], rtol=1e-10)

@@ -195,7 +195,8 @@ def test_unwritable_folder_exit_2(tmp_path, capsys):
     folder.write_text("not a folder")
     assert main(["simulate", "--t1", T1, "--out", str(folder / "x.csv")]) == 2
     line = _stderr_line(capsys)
-    assert str(folder) in line and re.search(r"not writable|does not exist|not a (folder|directory)", line), line
+    assert str(folder) in line, line
+    assert re.search(r"not writable|does not exist|not a (folder|directory)", line), line
     assert os.listdir(tmp_path) == ["a_file"] and folder.read_text() == "not a folder"
 
 

@@ -7,10 +7,10 @@ information sum (ds/dp)^2 / sigma^2 over the unmasked samples of both logs, with
 sensitivities ds/dp of the simulated channels by central differences of `simulate` at the
 true parameters."""
 
+import equinox as eqx
 import numpy as np
 import pytest
 
-import equinox as eqx
 import ddts_jax as ddts
 from ddts_jax.identify import identify, load_log
 from ddts_jax.io import save_results
@@ -64,7 +64,7 @@ def fisher(params, joint):
     for log, table in zip(logs, tables):
         mask = np.stack([log.masks[f"l_p_{i}"] for i in range(1, 7)], axis=1)
 
-        def channels(p):
+        def channels(p, table=table, mask=mask):
             sol = ddts.simulate(p, table, T1, rate=RATE)
             l_p = np.where(mask, np.asarray(sol.l_p), 0.0) / NOISE["l_p"]
             return np.concatenate([l_p.ravel(), np.asarray(sol.dp).ravel() / NOISE["dp"]])
