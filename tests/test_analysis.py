@@ -26,6 +26,7 @@ from ddts_jax._state import State
 from ddts_jax.analysis import (
     BODE_AXES,
     bandwidth,
+    bandwidth_text,
     frequency_response,
     frozen_states,
     linearize,
@@ -313,3 +314,60 @@ def test_workspace_reachability_and_static_forces(params, command):
         np.testing.assert_allclose(ws.p1[k], y[36:42], rtol=1e-10)
         np.testing.assert_allclose(ws.p2[k], y[42:48], rtol=1e-10)
     assert np.all(ws.force[0] > 0)  # F_p > 0 pushes: the legs hold the table up
+
+
+@pytest.fixture(scope="module")
+def bode_n4_n30(params, command, lin):  # lin: the jitted Jacobians are compiled once
+    return [frequency_response(params, command, "x_I", 1e-3, np.geomspace(0.5, 50.0, n))
+            for n in (4, 30)]  # fmt: skip
+
+
+def test_linear_bandwidth_does_not_depend_on_the_number_of_frequencies(bode_n4_n30):
+    """The -3 dB and 90-degree frequencies of the linear response are roots of the transfer
+    function, not interpolations on the output grid: n = 4 and n = 30 agree to 1e-6."""
+    (f3_4, f90_4), (f3_30, f90_30) = (bandwidth(b) for b in bode_n4_n30)
+    assert abs(f3_4 / f3_30 - 1) < 1e-6 and abs(f90_4 / f90_30 - 1) < 1e-6
+    # docs/analysis.md table (x_I, linear): 27.9 Hz and 19.1 Hz
+    assert abs(f3_30 - 27.9) < 0.05 and abs(f90_30 - 19.1) < 0.05
+    # the old interpolation on 4 points was far off: the grid mattered
+    g = bode_n4_n30[0]._replace(model=None)
+    assert abs(bandwidth(g)[0] / f3_30 - 1) > 1e-2
+    assert "root of the linear transfer function" in bandwidth_text(bode_n4_n30[0])
+    assert "interpolated between the 4 linear frequencies" in bandwidth_text(g)
+
+
+def test_linear_bandwidth_against_python_control(bode_n4_n30):
+    """Independent evaluation: python-control on the exported proper state space (A, B, C, D,
+    not the B0/B1/B2 form `transfer` uses): its own bandwidth root (relative to its DC gain,
+    so the drop is shifted by the DC gain to mean -3 dB absolute), and its phase at f90."""
+    control = pytest.importorskip("control")
+    b = bode_n4_n30[1]
+    f3, f90 = bandwidth(b)
+    siso = b.model.to_control()[0, 0]
+    dc_db = 20 * np.log10(abs(control.dcgain(siso)))
+    ref3 = control.bandwidth(siso, dbdrop=-3.0 - dc_db) / (2 * np.pi)
+    assert abs(f3 / ref3 - 1) < 1e-6
+    # phase: control's response on its own grid up to f90, unwrapped, ends at -90 degrees and
+    # crosses it nowhere before
+    w = 2 * np.pi * np.geomspace(0.5, f90, 4000)
+    resp = control.frequency_response(siso, w)
+    phase = np.degrees(np.unwrap(np.angle(np.ravel(resp.complex))))
+    assert abs(phase[-1] + 90.0) < 1e-6 and np.all(phase[:-1] > -90.0)
+    gain = 20 * np.log10(np.abs(np.ravel(control.frequency_response(
+        siso, 2 * np.pi * np.geomspace(0.5, f3, 4000)).complex)))  # fmt: skip
+    assert abs(gain[-1] + 3.0) < 1e-6 and np.all(gain[:-1] > -3.0)
+
+
+def test_bode_plot_draws_the_linear_curve_densely(bode_n4_n30, tmp_path):
+    """The plotted linear curve is the same whatever n; the legend lists only visible
+    curves (the x_I cross-couplings are below -135 dB: not listed)."""
+    from ddts_jax.analysis._plots import plot_bode
+    from ddts_jax.plots import figure_bytes
+
+    figs = [plot_bode([b]) for b in bode_n4_n30]
+    lines = [f.axes[0].get_lines()[0].get_xydata() for f in figs]
+    np.testing.assert_array_equal(lines[0], lines[1])
+    assert lines[0].shape[0] > 500
+    labels = figs[0].axes[0].get_legend_handles_labels()[1]
+    assert labels == ["x_I (linear)", "-3 dB / -90 deg point (linear)"]
+    (tmp_path / "bode_n4.png").write_bytes(figure_bytes(figs[0], ".png"))

@@ -25,6 +25,33 @@ MODE_COLUMNS = ("frequency_hz", "damping_ratio", "real", "imag", "ke_translation
                 "ke_rotation", "ke_bending", "axis", "group")  # fmt: skip
 
 
+#: what each state group (`Mode.group`, the `group` column of modes.csv) is: the `LAYOUT`
+#: field of the flat state whose participation in the mode is largest.
+GROUP_DESCRIPTIONS: dict[str, str] = {
+    "r_I": "table c.g. position x_I, y_I, z_I",
+    "euler": "table Euler angles theta, psi, phi",
+    "v_T": "table c.g. velocity",
+    "omega": "table body rates",
+    "q_e": "actuator bending displacement",
+    "qdot_e": "actuator bending rate",
+    "p1": "cap-side pressure (deviation from the valve null)",
+    "p2": "rod-side pressure (deviation from the valve null)",
+    "x_s": "position-feedback filter output",
+    "xdot_s": "position-feedback filter rate",
+    "a0": "pressure-feedback lag output",
+    "a1": "pressure-feedback high-pass output",
+    "e": "lead-lag compensator output",
+    "Q0": "servo-valve no-load flow",
+    "Qdot0": "servo-valve flow rate",
+}
+
+#: units of the `modes.csv` columns (and of `Mode` fields), in `MODE_COLUMNS` order.
+MODE_UNITS: dict[str, str] = {
+    "frequency_hz": "Hz", "damping_ratio": "-", "real": "1/s", "imag": "1/s",
+    "ke_translation": "-", "ke_rotation": "-", "ke_bending": "-", "axis": "", "group": "",
+}  # fmt: skip
+
+
 class Mode(NamedTuple):
     frequency_hz: float
     damping_ratio: float
@@ -82,6 +109,39 @@ def modes(model: LinearModel) -> list[Mode]:
         out.append(Mode(*(float(v) for v in nums), axis, str(group)))
     out.sort(key=lambda m: (m.frequency_hz, m.real))
     return out
+
+
+def is_table_resonance(m: Mode, *, min_share: float = 0.5, max_zeta: float = 0.7) -> bool:
+    """An oscillatory mode whose kinetic energy is mostly table motion (translation +
+    rotation >= `min_share`) and which rings (damping ratio < `max_zeta`): the table
+    resonances a facility test sees (reference facility: 4.6, 9.2, 14.8, 23.6, 25.0 and
+    25.4 Hz).  The heavily damped servo-made modes (2.0, 5.1-5.2 Hz), the valve (77 Hz) and
+    the position filter (96 Hz) also move the table but hardly ring."""
+    return m.imag > 0 and m.ke_translation + m.ke_rotation >= min_share and \
+        m.damping_ratio < max_zeta
+
+
+def format_modes_table(rows: list[Mode], *, fmax: float | None = 60.0,
+                       oscillatory_only: bool = True) -> str:
+    """The modes as a text table with units in the header: natural frequency (Hz), damping
+    ratio, kinetic-energy shares (%), dominant axis, state group and what that group is.
+    Table resonances (`is_table_resonance`) are marked `*`.  Rows above `fmax` Hz (None:
+    all) and, with `oscillatory_only`, real modes are left out."""
+    head = (f"  {'f [Hz]':>9} {'zeta [-]':>9} {'trans [%]':>9} {'rot [%]':>8} {'bend [%]':>8}"
+            f"  {'axis':<6} {'group':<7} group is")  # fmt: skip
+    lines = [head]
+    for m in rows:
+        if fmax is not None and m.frequency_hz > fmax:
+            continue
+        if oscillatory_only and not m.imag > 0:
+            continue
+        mark = "*" if is_table_resonance(m) else " "
+        lines.append(f"{mark} {m.frequency_hz:9.3f} {m.damping_ratio:9.3f} "
+                     f"{100 * m.ke_translation:9.0f} {100 * m.ke_rotation:8.0f} "
+                     f"{100 * m.ke_bending:8.0f}  {m.axis:<6} {m.group:<7} "
+                     f"{GROUP_DESCRIPTIONS.get(m.group, '')}")  # fmt: skip
+    lines.append("  * table resonance: mostly table kinetic energy, damping ratio below 0.7")
+    return "\n".join(lines)
 
 
 def table_modes(rows: list[Mode], reference_hz, *, min_share: float = 0.5) -> list[Mode]:
