@@ -14,8 +14,8 @@ LAYOUT: tuple[tuple[str, int, tuple[int, ...]], ...] = (
     ("omega", 3, (3,)),  # body rates w_x, w_y, w_z in table axes, rad/s (Q4..Q6)
     ("q_e", 12, (6, 2)),  # bending (y_e, z_e) per actuator at x_s = l_c, m (Q7..Q18)
     ("qdot_e", 12, (6, 2)),  # their rates, m/s
-    ("p1", 6, (6,)),  # push (cap) side pressure, Pa
-    ("p2", 6, (6,)),  # pull (rod) side pressure, Pa
+    ("p1", 6, (6,)),  # cap (push) side: deviation from the valve null p_s/2, Pa
+    ("p2", 6, (6,)),  # rod (pull) side: deviation from the valve null p_s/2, Pa
     ("x_s", 6, (6,)),  # position-feedback filter output, m
     ("xdot_s", 6, (6,)),  # its rate, m/s
     ("a0", 6, (6,)),  # pressure-feedback lag output, V
