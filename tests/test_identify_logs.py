@@ -155,8 +155,10 @@ def _set(name, f):
     "mutate, kwargs, match",
     [
         (_drop("t"), {}, "no time channel 't'"),
-        (_set("t", lambda t: t[::-1].copy()), {}, r"t \(row 2\).*not increasing"),
-        (_set("t", lambda t: np.where(np.arange(t.size) == 5, np.nan, t)), {}, "t .row 6.*finite"),
+        (_set("t", lambda t: t[::-1].copy()), {},
+         r"line 3, column t: 0.38 after 0.39 \(line 2\): time is not increasing"),
+        (_set("t", lambda t: np.where(np.arange(t.size) == 5, np.nan, t)), {},
+         "line 7, column t: nan: time must be finite"),
         (_drop("dp_4"), {"channels": ("dp",)}, "requested channel 'dp' missing: no column 'dp_4'"),
         (_drop("cmd_psi"), {}, "command columns incomplete: no 'cmd_psi'"),
         (lambda c, d: (c[:1] + c[7:], np.delete(d, range(1, 7), axis=1)), {},
@@ -195,3 +197,26 @@ def test_cli_bad_log_exits_2_with_one_line(tmp_path, capsys):
     rc = main(["identify", "--log", str(good), "--fit", "hydraulics.nope"])
     err = capsys.readouterr().err
     assert rc == 2 and "unknown parameter key" in err and err.count("\n") == 1
+
+
+def test_bad_value_names_the_file_line_and_the_column(tmp_path):
+    """A value that is not a number: the file's line (the header is line 1) and the column
+    name, and the file is called a log (not a "result file")."""
+    path = _bad(tmp_path, lambda c, d: (c, d))
+    lines = path.read_text().splitlines()
+    row = 21  # 1-based file line of the damaged row (data row 20)
+    cells = lines[row - 1].split(",")
+    j = lines[0].split(",").index("dp_3")
+    cells[j] = "1.2.3"
+    lines[row - 1] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError) as info:
+        load_log(path)
+    n = len(lines[0].split(","))
+    assert str(info.value) == (f"{path}: line {row}, column dp_3 ({j + 1} of {n}): '1.2.3' is "
+                               "not a number (malformed csv log)")  # fmt: skip
+    lines[row - 1] = ",".join(cells[:-1])
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError, match=f"line {row} has {n - 1} values, the header "
+                                         f"\\(line 1\\) names {n} columns; is this a log"):
+        load_log(path)

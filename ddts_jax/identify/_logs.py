@@ -90,8 +90,15 @@ def read_log_table(path: str | os.PathLike) -> tuple[tuple[str, ...], list[np.nd
     """Read a log file as (column names, 1-D float64 arrays); the suffix picks the reader.
 
     Raises `InputError` naming the file for an unknown suffix, a missing or malformed file,
-    or a missing optional reader (with the extra to install).
+    or a missing optional reader (with the extra to install).  A CSV value that is not a
+    number is reported with the file's line number and the column name.
     """
+    return _read_log_table(path)[:2]
+
+
+def _read_log_table(path):
+    """(columns, arrays, where): `where(i)` says where data row i is in the file (`line 57`
+    for CSV, `sample 56` otherwise), for messages."""
     source = str(path)
     suffix = Path(path).suffix.lower()
     fmt = LOG_SUFFIXES.get(suffix)
@@ -105,21 +112,28 @@ def read_log_table(path: str | os.PathLike) -> tuple[tuple[str, ...], list[np.nd
         raise InputError(f"{source}: not a file")
     try:
         if fmt in ("csv", "parquet", "hdf5"):
-            from ..io import read_results
+            from ..io._results import read_table_lines
 
-            columns, data = read_results(path)
-            return tuple(columns), [data[:, i] for i in range(data.shape[1])]
+            columns, data, lines = read_table_lines(path, what="log")
+            return (tuple(columns), [data[:, i] for i in range(data.shape[1])],
+                    _where(lines))  # fmt: skip
         if fmt == "mat":
-            return _read_mat(path)
+            return (*_read_mat(path), _where(None))
         if fmt == "mdf":
-            return _read_mdf(path)
-        return _read_tdms(path)
+            return (*_read_mdf(path), _where(None))
+        return (*_read_tdms(path), _where(None))
     except InputError:
         raise
     except PermissionError:
         raise InputError(f"{source}: permission denied") from None
     except Exception as err:  # the readers' own errors: one line
         raise InputError(f"{source}: malformed {fmt} log: {one_line(err)}") from None
+
+
+def _where(lines):
+    if lines is None:
+        return lambda i: f"sample {i + 1}"
+    return lambda i: f"line {int(lines[i])}"
 
 
 def _read_mat(path) -> tuple[tuple[str, ...], list[np.ndarray]]:
@@ -249,7 +263,7 @@ def load_log(
     information, an all-NaN channel, values whose magnitude suggests wrong units.
     """
     source = str(path)
-    names, arrays = read_log_table(path)
+    names, arrays, where = _read_log_table(path)
     mapping = dict(channel_map or {})
     for old in mapping:
         if old not in names:
@@ -269,12 +283,12 @@ def load_log(
         raise InputError(f"{source}: t: {t.size} samples; a log needs at least 4")
     if not np.all(np.isfinite(t)):
         i = int(np.flatnonzero(~np.isfinite(t))[0])
-        raise InputError(f"{source}: t (row {i + 1}) = {t[i]}: time must be finite")
+        raise InputError(f"{source}: {where(i)}, column t: {t[i]}: time must be finite")
     dt = np.diff(t)
     if np.any(dt < 0):
         i = int(np.flatnonzero(dt < 0)[0]) + 1
-        raise InputError(f"{source}: t (row {i + 1}) = {t[i]!r} after {t[i - 1]!r}: "
-                         "time is not increasing")  # fmt: skip
+        raise InputError(f"{source}: {where(i)}, column t: {float(t[i])!r} after {float(t[i - 1])!r} "
+                         f"({where(i - 1)}): time is not increasing")  # fmt: skip
     # exact duplicate time stamps: merge them (mean of their valid values)
     t_u, first, counts = np.unique(t, return_index=True, return_counts=True)
     if t_u.size < 4:

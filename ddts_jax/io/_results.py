@@ -119,13 +119,22 @@ def write_table(path: str | os.PathLike, columns: Sequence[str], data: np.ndarra
         atomic_write(path, lambda tmp: _write_hdf5(tmp, columns, data))
 
 
-def read_results(path: str | os.PathLike) -> tuple[tuple[str, ...], np.ndarray]:
+def read_results(path: str | os.PathLike, *, what: str = "result file") -> tuple[tuple[str, ...], np.ndarray]:
     """Read a result file (any format of `save_results`) as `(columns, data)`.
 
     `columns` is the tuple of column names in file order and `data` a float64 array of shape
     `(rows, len(columns))`.  Raises `InputError` naming the file for a missing, unreadable
-    or malformed file.
+    or malformed file; for a CSV value that is not a number, the message names the file's
+    line number and the column (e.g. `line 101, column dp_3 (46 of 49): 'abc' is not a
+    number`).  `what` names the file in messages (`"result file"`, `"log"`).
     """
+    columns, data, _ = read_table_lines(path, what=what)
+    return columns, data
+
+
+def read_table_lines(path: str | os.PathLike, *, what: str = "result file"):
+    """`read_results` plus, for CSV, the file line number of each data row (an int array;
+    None for Parquet and HDF5, which have no lines): for messages about a row."""
     fmt = result_format(path)
     source = str(path)
     if not Path(path).is_file():
@@ -133,16 +142,16 @@ def read_results(path: str | os.PathLike) -> tuple[tuple[str, ...], np.ndarray]:
                          else f"{source}: not a file")  # fmt: skip
     try:
         if fmt == "csv":
-            return _read_csv(path)
+            return _read_csv(path, what)
         if fmt == "parquet":
-            return _read_parquet(path)
-        return _read_hdf5(path)
+            return (*_read_parquet(path), None)
+        return (*_read_hdf5(path), None)
     except InputError:
         raise
     except PermissionError:
         raise InputError(f"{source}: permission denied") from None
     except Exception as err:  # the readers' own errors (pyarrow, h5py, numpy): one line
-        raise InputError(f"{source}: malformed {fmt} result file: {one_line(err)}") from None
+        raise InputError(f"{source}: malformed {fmt} {what}: {one_line(err)}") from None
 
 
 # --- writers -----------------------------------------------------------------------------
@@ -174,20 +183,40 @@ def _write_hdf5(tmp: str, columns: tuple[str, ...], data: np.ndarray) -> None:
 # --- readers -----------------------------------------------------------------------------
 
 
-def _read_csv(path) -> tuple[tuple[str, ...], np.ndarray]:
+def _read_csv(path, what: str = "result file"):
+    """Header line, then rows of numbers.  Blank lines are skipped; every error names the
+    file line (1-based, the header is line 1) and, for a bad value, the column."""
     with open(path, encoding="utf-8") as fh:
-        header = fh.readline().strip()
-        if not header:
-            raise InputError(f"{path}: empty file (expected a header line of column names)")
-        columns = tuple(h.strip() for h in header.split(","))
-        body = fh.read()
-    if body.strip():
+        text = fh.read()
+    lines = text.splitlines()
+    if not lines or not lines[0].strip():
+        raise InputError(f"{path}: empty file (expected a header line of column names)")
+    columns = tuple(h.strip() for h in lines[0].split(","))
+    numbers = [i for i in range(1, len(lines)) if lines[i].strip()]
+    body = "\n".join(lines[i] for i in numbers)
+    line_no = np.asarray(numbers, dtype=np.int64) + 1
+    if not numbers:
+        return columns, np.zeros((0, len(columns))), line_no
+    try:
         data = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2, dtype=np.float64)
-    else:
-        data = np.zeros((0, len(columns)))
-    if data.shape[1] != len(columns):
-        raise InputError(f"{path}: rows have {data.shape[1]} values, header has {len(columns)}")
-    return columns, data
+        if data.shape[1] == len(columns):
+            return columns, data, line_no
+    except ValueError:
+        pass
+    # find the first bad line or value, to say where it is
+    for i in numbers:
+        cells = lines[i].split(",")
+        if len(cells) != len(columns):
+            raise InputError(f"{path}: line {i + 1} has {len(cells)} values, the header (line 1) "
+                             f"names {len(columns)} columns; is this a {what}?")  # fmt: skip
+        for j, cell in enumerate(cells):
+            try:
+                float(cell)
+            except ValueError:
+                raise InputError(f"{path}: line {i + 1}, column {columns[j]} ({j + 1} of "
+                                 f"{len(columns)}): {cell.strip()!r} is not a number "
+                                 f"(malformed csv {what})") from None  # fmt: skip
+    raise InputError(f"{path}: malformed csv {what}")  # pragma: no cover (loadtxt disagreed)
 
 
 def _read_parquet(path) -> tuple[tuple[str, ...], np.ndarray]:
