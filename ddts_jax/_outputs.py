@@ -75,7 +75,9 @@ class PressureExcursion(NamedTuple):
     extreme: float  # most negative (below 0) or largest (above p_s) absolute pressure, Pa
 
 
-def pressure_excursions(solution, p_s: float | None = None, *, params=None) -> list[PressureExcursion]:
+def pressure_excursions(
+    solution, p_s: float | None = None, *, params=None
+) -> list[PressureExcursion]:
     """Which legs' chambers leave the physical range [0, p_s] of absolute pressure, when,
     and how far (valid samples only).  Empty when the run stays inside.
 

@@ -6,8 +6,8 @@ pyproject excludes that release).  These tests run the project's own batched com
 B = 16,385 (one past the limit) under `jit(vmap)` and compare every member with the same
 function applied to one member at a time (`jax.lax.map`: a scan of unbatched calls in one
 compiled program) and, for a few members including the last ones, with separate unbatched
-calls (leg lengths, metrics).  Only the cheap per-member functions are exercised (vector field, leg lengths, sweep
-metrics), no ODE solves, so the whole file runs in seconds.
+calls (leg lengths, metrics).  Only the cheap per-member functions are exercised (vector
+field, leg lengths, sweep metrics), no ODE solves.
 """
 
 from __future__ import annotations
@@ -113,5 +113,5 @@ def test_sweep_metrics_batch_of_16385(params):
     assert batched.shape == (B, len(BUILTIN_METRICS))
     _leaves_close(batched, one_by_one, rtol=1e-13, what="sweep metrics")
     for i in SPOT:
-        one = jax.tree.map(lambda a: a[i], sols)
+        one = jax.tree.map(lambda a, i=i: a[i], sols)
         np.testing.assert_allclose(batched[i], jax.jit(f)(one), rtol=1e-13)

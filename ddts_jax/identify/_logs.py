@@ -287,8 +287,9 @@ def load_log(
     dt = np.diff(t)
     if np.any(dt < 0):
         i = int(np.flatnonzero(dt < 0)[0]) + 1
-        raise InputError(f"{source}: {where(i)}, column t: {float(t[i])!r} after {float(t[i - 1])!r} "
-                         f"({where(i - 1)}): time is not increasing")  # fmt: skip
+        raise InputError(f"{source}: {where(i)}, column t: {float(t[i])!r} after "
+                         f"{float(t[i - 1])!r} ({where(i - 1)}): time is not "
+                         "increasing")  # fmt: skip
     # exact duplicate time stamps: merge them (mean of their valid values)
     t_u, first, counts = np.unique(t, return_index=True, return_counts=True)
     if t_u.size < 4:

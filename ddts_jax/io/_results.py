@@ -10,7 +10,9 @@ One layout for all three formats: 49 float64 columns, in this order (SI units, r
 | `l_p_1` ... `l_p_6`                       | actuator lengths, m (eqs 111-114)               |
 | `ldot_p_1` ... `ldot_p_6`                 | actuator rates, m/s                             |
 | `l_c_1` ... `l_c_6`                       | commanded actuator lengths, m (eq 20)           |
-| `p1_1` ... `p1_6`, `p2_1` ... `p2_6`      | cap- and rod-side pressure deviations from the valve null pressure p_s/2, Pa (absolute: p_s/2 + p; may be negative) |
+| `p1_1` ... `p1_6`, `p2_1` ... `p2_6`      | cap- and rod-side pressures, Pa: deviations from |
+|                                           | the valve null pressure p_s/2 (absolute          |
+|                                           | P = p_s/2 + p; negative values are normal)       |
 | `dp_1` ... `dp_6`                         | differential pressure p1 - p2, Pa               |
 
 Formats, chosen by the file suffix (`RESULT_FORMATS`):
@@ -119,7 +121,9 @@ def write_table(path: str | os.PathLike, columns: Sequence[str], data: np.ndarra
         atomic_write(path, lambda tmp: _write_hdf5(tmp, columns, data))
 
 
-def read_results(path: str | os.PathLike, *, what: str = "result file") -> tuple[tuple[str, ...], np.ndarray]:
+def read_results(
+    path: str | os.PathLike, *, what: str = "result file"
+) -> tuple[tuple[str, ...], np.ndarray]:
     """Read a result file (any format of `save_results`) as `(columns, data)`.
 
     `columns` is the tuple of column names in file order and `data` a float64 array of shape
