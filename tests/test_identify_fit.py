@@ -6,6 +6,7 @@ Levenberg-Marquardt step compiles once for the module and the command reuses it.
 """
 
 import json
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -164,3 +165,93 @@ def test_multi_start_recovers_the_truth(params, log_file):
     np.testing.assert_allclose(result.estimate, truth_values(params), rtol=1e-6)
     assert result.converged
     assert any("/3 starts converged" in text for text in lines)
+
+
+def test_progress_lines_show_values_by_key_with_units(params, log_file):
+    """Progress text: the parameter values by key in their units, not the log-space theta."""
+    log = load_log(log_file)
+    texts = []
+    identify([log], perturbed(params), KEYS, channels=CHANNELS, max_iter=1,
+             progress=lambda i, loss, text: texts.append(text))  # fmt: skip
+    assert "theta" not in texts[0]
+    start = truth_values(perturbed(params))
+    assert texts[0].startswith("hydraulics.beta_e = ") and " Pa, friction.B_p = " in texts[0]
+    assert texts[0].endswith(" m^3/(s V)") and " N s/m, servo.K_g = " in texts[0]
+    # one iteration from the start moves the values: they are the current ones, not theta
+    first = float(texts[0].split(" = ")[1].split()[0])
+    assert first > 0 and abs(first / start[0] - 1) < 0.5
+
+
+def test_format_report_digits_from_the_standard_error(fit):
+    from ddts_jax.identify._report import format_report
+
+    _, result, _ = fit
+    text = format_report(result)
+    lines = text.splitlines()
+    assert lines[0].startswith("ddts identify: converged after")
+    beta = next(line for line in lines if line.strip().startswith("hydraulics.beta_e"))
+    # the interval's two ends differ in the printed digits, and carry the unit
+    lo_hi = beta.split("(95 %: ")[1].split(" Pa)")[0]
+    lo, hi = lo_hi.split(" .. ")
+    assert lo != hi and float(lo) < float(hi) and "+-" in beta and "; initial " in beta
+    assert "friction.B_p" in text and "N s/m" in text and "m^3/(s V)" in text
+    assert "rms residual per channel group" in text and " m -> " in text and " Pa -> " in text
+
+
+def test_format_report_on_a_synthetic_result():
+    """The example of the issue: 7.7e8 +- 1.2e5 printed as 7.7e+08 .. 7.7e+08 before."""
+    from ddts_jax.identify._fit import IdentifyResult
+    from ddts_jax.identify._report import format_report
+
+    z = np.zeros(1)
+    r = IdentifyResult(
+        keys=("hydraulics.beta_e",), initial=np.array([7.0e8]), estimate=np.array([7.70123e8]),
+        std_error=np.array([1.234e5]), ci95_low=np.array([7.69881e8]),
+        ci95_high=np.array([7.70365e8]), correlation=np.eye(1), covariance=np.eye(1),
+        condition_number=1.0, s2=1.02, rms_before={"dp": 2.0e4}, rms_after={"dp": 5.1e3},
+        iterations=4, converged=True, loss_history=[1.0], wall_s=1.0, warnings=["w1"],
+        params=None, theta=z, theta0=z, jacobian=z, residual=z, optimizer="lm", info={},
+    )  # fmt: skip
+    text = format_report(r)
+    assert ("  hydraulics.beta_e = 7.7012e+08 +- 1.2e+05 Pa (95 %: 7.6988e+08 .. 7.7036e+08 "
+            "Pa); initial 7.000e+08 Pa (+10 %)") in text.splitlines()
+    assert "  dp 2.000e+04 Pa -> 5100 Pa" in text.splitlines()
+    assert text.splitlines()[-1] == "warning: w1"
+
+
+def test_fitted_toml_keeps_the_input_file(params, fit, tmp_path):
+    """--out: the input file with only the fitted values replaced (tomlkit): comments,
+    order and the unfitted numbers byte for byte; loadable; values exact."""
+    from ddts_jax.identify._report import fitted_values, write_fitted_toml
+
+    _, result, _ = fit
+    src = tmp_path / "init.toml"
+    src.write_text((Path(ddts.__path__[0]) / "data" / "ddts_reference.toml").read_text())
+    out = tmp_path / "fitted.toml"
+    write_fitted_toml(src, out, fitted_values(result))
+    before, after = src.read_text().splitlines(), out.read_text().splitlines()
+    assert len(before) == len(after)
+    changed = [(a, b) for a, b in zip(before, after) if a != b]
+    names = [k.split(".")[1] for k in KEYS]
+    assert len(changed) == len(KEYS)
+    for (a, b), name in zip(sorted(changed), sorted(names)):
+        assert a.split("=")[0] == b.split("=")[0] and a.split("#")[1] == b.split("#")[1]
+    fitted = ddts.load_params(out)
+    np.testing.assert_array_equal(truth_values(fitted), result.estimate)
+    write_fitted_toml(None, tmp_path / "from_embedded.toml", {"friction.B_p": 2100.5})
+    assert "B_p  = 2100.5     # viscous damping" in (tmp_path / "from_embedded.toml").read_text()
+
+
+def test_fit_plot_shows_every_channel_with_residuals(params, fit, log_file, tmp_path):
+    from ddts_jax.identify._plot import plot_fit
+    from ddts_jax.plots import figure_bytes
+
+    log, result, _ = fit
+    problem, _ = build_problem([log], perturbed(params), KEYS, channels=CHANNELS)
+    fig = plot_fit(problem, result, title="fit")
+    titles = [ax.get_title() for ax in fig.axes if ax.get_title()]
+    assert titles == [f"l_p_{i}" for i in range(1, 7)] + [f"dp_{i}" for i in range(1, 7)]
+    ylabels = [ax.get_ylabel() for ax in fig.axes if ax.get_ylabel()]
+    assert ylabels[:4] == ["l_p [m]", "residual [mm]", "dp [MPa]", "residual [kPa]"]
+    assert len(fig.axes) == 2 * 12 + 1 and all(ax.get_legend() is None for ax in fig.axes)
+    (tmp_path / "fit.png").write_bytes(figure_bytes(fig, ".png"))

@@ -195,7 +195,8 @@ def identify(
     - `skip`: seconds at the start of each log left out of the loss.
     - `noise_known`: the sigmas are the true noise levels: covariance (J^T J)^-1 (the
       Cramer-Rao bound at the optimum) instead of (J^T J)^-1 RSS / (N - p).
-    - `progress`: called as `progress(iteration, loss, text)` after each iteration.
+    - `progress`: called as `progress(iteration, loss, text)` after each iteration; `text`
+      gives the current parameter values by key with units (`values_text`).
 
     **Returns:** an `IdentifyResult`.  Raises `InputError` for bad keys, channels, bounds,
     sigmas or options.
@@ -258,6 +259,17 @@ def identify(
     )  # fmt: skip
 
 
+def values_text(problem: Problem, theta) -> str:
+    """The parameter values at `theta`, by key with units, for progress lines:
+    `hydraulics.beta_e = 7.00123e+08 Pa, friction.B_p = 2000.00 N s/m` (6 significant
+    digits; the optimiser's log-space theta is not shown)."""
+    from .._units import format_value, param_unit
+
+    values = np.asarray(from_theta(problem, jnp.asarray(theta)))
+    return ", ".join(f"{k} = {format_value(v, param_unit(k), 6)}"
+                     for k, v in zip(problem.keys, values))  # fmt: skip
+
+
 def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, patience=4):
     solver = _lm_solver(rtol, atol)
     states = _lm_init(solver, ys, problem, n_res)
@@ -284,7 +296,7 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, patience=4):
         best = int(np.argmin(loss))
         history.append(float(loss[best]))
         if progress is not None:
-            text = f"theta = {np.array2string(np.asarray(ys[best]), precision=6)}"
+            text = values_text(problem, ys[best])
             if n_starts > 1:
                 text += f", {int(np.sum(done))}/{n_starts} starts converged"
             progress(it, float(loss[best]), text)
@@ -338,8 +350,7 @@ def _run_adam(problem, ys, max_iter, learning_rate, rtol, progress):
                 best_loss, best_theta = loss_f, theta
             history.append(min(best_loss, loss_f))
             if progress is not None:
-                progress(it, loss_f, f"start {k + 1}, theta = "
-                                     f"{np.array2string(np.asarray(theta), precision=6)}")
+                progress(it, loss_f, f"start {k + 1}, {values_text(problem, theta)}")
             updates, state = opt.update(g, state)
             theta = optax.apply_updates(theta, updates)
             if prev is not None and abs(prev - loss_f) <= rtol * max(loss_f, 1e-300):

@@ -1,0 +1,101 @@
+"""Units of parameter keys and output quantities, and number formatting for printed tables.
+
+`PARAM_UNITS` holds the SI unit of every scalar parameter key (as documented in
+`data/ddts_reference.toml` and docs/model.md); `param_unit(key)` looks a key up.  (When the
+parameter schema carries units itself, `param_unit` prefers those.)  `format_value` prints
+a number with its unit; `format_with_error` chooses the significant digits of an estimate
+from its standard error, so that an estimate, its error and its interval show the digits
+that differ.
+"""
+
+from __future__ import annotations
+
+import math
+
+PARAM_UNITS: dict[str, str] = {
+    "table.m_T": "kg",
+    "table.I_xx": "kg m^2", "table.I_yy": "kg m^2", "table.I_zz": "kg m^2",
+    "table.I_xy": "kg m^2", "table.I_xz": "kg m^2", "table.I_yz": "kg m^2",
+    "table.g": "m/s^2",
+    "geometry.r_a": "m", "geometry.y_f": "m", "geometry.z_f": "m",
+    "actuator.l_0": "m", "actuator.l_pm": "m", "actuator.l_c": "m", "actuator.l_r": "m",
+    "actuator.EI_r": "N m^2", "actuator.m_p": "kg", "actuator.I_Ac": "kg m^2",
+    "actuator.zeta_e": "-",
+    "hydraulics.beta_e": "Pa", "hydraulics.A_1": "m^2", "hydraulics.A_2": "m^2",
+    "hydraulics.V_01": "m^3", "hydraulics.V_02": "m^3",
+    "hydraulics.K_c": "m^3/(s Pa)", "hydraulics.C_p": "m^3/(s Pa)", "hydraulics.p_s": "Pa",
+    "friction.B_p": "N s/m", "friction.F_f": "N", "friction.v_bw": "m/s",
+    "servo.K_f": "V/m", "servo.K_rc": "V s/m", "servo.K_r": "V s/m", "servo.K_g": "m^3/(s V)",
+    "servo.K_pf": "V/Pa", "servo.omega_pf1": "rad/s", "servo.omega_pf": "rad/s",
+    "servo.alpha": "rad/s", "servo.beta": "rad/s", "servo.omega_v": "rad/s",
+    "servo.zeta_v": "-", "servo.omega_s": "rad/s", "servo.zeta_s": "-",
+}  # fmt: skip
+
+
+def param_unit(key: str) -> str:
+    """The SI unit of a dotted parameter key (`"hydraulics.beta_e"` -> `"Pa"`); `""` if
+    unknown.  A `units` mapping of the parameter schema (`ddts_jax._params.PARAM_UNITS`),
+    when there is one, takes precedence."""
+    try:
+        from . import _params
+
+        schema = getattr(_params, "PARAM_UNITS", None)
+        if schema and key in schema:
+            return str(schema[key])
+    except ImportError:  # pragma: no cover
+        pass
+    return PARAM_UNITS.get(key, "")
+
+
+def _unit(unit: str) -> str:
+    return "" if unit in ("", "-") else f" {unit}"
+
+
+def _sig(x: float, digits: int) -> str:
+    """`x` with `digits` significant digits (trailing zeros kept): fixed notation for
+    1e-4 <= |x| < 10^max(digits, 4), else scientific."""
+    if not math.isfinite(x):
+        return str(x)
+    if x == 0:
+        return "0"
+    e = math.floor(math.log10(abs(float(f"{x:.{digits - 1}e}"))))  # after rounding
+    if -4 <= e < max(digits, 4):
+        return f"{x:.{max(digits - 1 - e, 0)}f}"
+    return f"{x:.{digits - 1}e}"
+
+
+def format_value(x: float, unit: str = "", digits: int = 4) -> str:
+    """`x` with `digits` significant digits and its unit, e.g. `7.000e+08 Pa`,
+    `2.500e-10 m^3/(s Pa)`, `0.4000 m`; `nan` / `inf` as such."""
+    return f"{_sig(float(x), int(digits))}{_unit(unit)}"
+
+
+def significant_digits(value: float, error: float, *, error_digits: int = 2) -> int:
+    """Significant digits that show `value` down to the decimal place of the
+    `error_digits`-th significant digit of `error` (at least `error_digits`, at most 15)."""
+    value, error = abs(float(value)), abs(float(error))
+    if not (math.isfinite(error) and error > 0 and math.isfinite(value) and value > 0):
+        return 4
+    last = math.floor(math.log10(error)) - (error_digits - 1)  # decimal place of the last digit
+    return max(error_digits, min(15, math.floor(math.log10(value)) - last + 1))
+
+
+def format_with_error(value: float, error: float, low: float | None = None,
+                      high: float | None = None, unit: str = "") -> str:
+    """`value +- error unit (95 %: low .. high unit)` with the digits chosen from the error:
+    the error with two significant digits, the value and the interval ends down to the
+    same decimal place (so `7.7e+08 .. 7.7e+08` becomes `7.6988e+08 .. 7.7035e+08`)."""
+    d = significant_digits(value, error)
+    last = None
+    if math.isfinite(error) and error > 0:
+        last = math.floor(math.log10(abs(error))) - 1
+
+    def same_place(x):
+        if x is None or not math.isfinite(x) or x == 0 or last is None:
+            return format_value(x if x is not None else float("nan"), "", d)
+        return format_value(x, "", max(2, min(15, math.floor(math.log10(abs(x))) - last + 1)))
+
+    text = f"{format_value(value, '', d)} +- {format_value(error, '', 2)}{_unit(unit)}"
+    if low is not None and high is not None:
+        text += f" (95 %: {same_place(low)} .. {same_place(high)}{_unit(unit)})"
+    return text
