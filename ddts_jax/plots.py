@@ -125,9 +125,12 @@ def figure_bytes(fig: Figure, suffix: str = ".png", *, dpi: float = 100.0) -> by
                          f"{', '.join(FIGURE_SUFFIXES)}")  # fmt: skip
     if fig.canvas is None or not isinstance(fig.canvas, FigureCanvasAgg):
         FigureCanvasAgg(fig)
+    import matplotlib
+
     buf = io.BytesIO()
     meta = _METADATA[suf]
-    fig.savefig(buf, format=suf[1:], dpi=dpi, **({"metadata": meta} if meta else {}))
+    with matplotlib.rc_context({"svg.hashsalt": "ddts_jax"}):  # stable SVG element ids
+        fig.savefig(buf, format=suf[1:], dpi=dpi, **({"metadata": meta} if meta else {}))
     return buf.getvalue()
 
 

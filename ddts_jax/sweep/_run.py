@@ -111,22 +111,33 @@ def run_sweep(
 
 
 def summary(table: pa.Table, spec: SweepSpec) -> str:
-    """A text table: quantiles of each metric over the successful samples, and failures."""
+    """A text table: quantiles of each metric over the successful samples, in display units
+    (mm, mrad, MPa, um: `_format.METRIC_DISPLAY`; the Parquet file keeps SI units), the
+    varied keys' ranges with their units, and the failures by kind."""
+    from .._units import format_value, param_unit
+    from ._format import metric_display
+
     status = np.asarray(table.column("status").to_pylist(), dtype=object)
     ok = status == "ok"
     lines = [f"{table.num_rows} samples, {int(ok.sum())} ok, {int((~ok).sum())} failed"]
-    header = f"{'metric':<28}{'min':>12}{'p05':>12}{'median':>12}{'p95':>12}{'max':>12}"
+    for key in spec.keys:
+        x = np.asarray(table.column(key).to_numpy(zero_copy_only=False), dtype=np.float64)
+        unit = param_unit(key)
+        lines.append(f"  {key}: {format_value(x.min(), unit)} .. {format_value(x.max(), unit)}")
+    header = (f"{'metric':<40}{'unit':<12}{'min':>11}{'p05':>11}{'median':>11}{'p95':>11}"
+              f"{'max':>11}")  # fmt: skip
     lines.append(header)
     metric_cols = [c for c in table.column_names
                    if c not in ("sample", "status", "t_end") and c not in spec.keys]  # fmt: skip
     for name in metric_cols:
+        unit, f = metric_display(name)
         x = np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=np.float64)[ok]
         x = x[np.isfinite(x)]
         if len(x) == 0:
-            lines.append(f"{name:<28}{'(no finite values)':>60}")
+            lines.append(f"{name:<40}{unit:<12}{'(no finite values)':>55}")
             continue
-        q = np.quantile(x, [0.0, 0.05, 0.5, 0.95, 1.0])
-        lines.append(f"{name:<28}" + "".join(f"{v:>12.4g}" for v in q))
+        q = np.quantile(x, [0.0, 0.05, 0.5, 0.95, 1.0]) * f
+        lines.append(f"{name:<40}{unit:<12}" + "".join(f"{v:>11.4g}" for v in q))
     if (~ok).any():
         kinds, counts = np.unique(status[~ok], return_counts=True)
         lines.append("failures:")
