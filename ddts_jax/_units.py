@@ -1,8 +1,7 @@
 """Units of parameter keys and output quantities, and number formatting for printed tables.
 
-`PARAM_UNITS` holds the SI unit of every scalar parameter key (as documented in
-`data/ddts_reference.toml` and docs/model.md); `param_unit(key)` looks a key up.  (When the
-parameter schema carries units itself, `param_unit` prefers those.)  `format_value` prints
+`param_unit(key)` gives the SI unit of a parameter key from the parameter schema
+(`_schema.NUMERIC_KEYS` / `OPTIONAL_KEYS`), with `PARAM_UNITS` as a fallback.  `format_value` prints
 a number with its unit; `format_with_error` chooses the significant digits of an estimate
 from its standard error, so that an estimate, its error and its interval show the digits
 that differ.
@@ -34,15 +33,16 @@ PARAM_UNITS: dict[str, str] = {
 
 def param_unit(key: str) -> str:
     """The SI unit of a dotted parameter key (`"hydraulics.beta_e"` -> `"Pa"`); `""` if
-    unknown.  A `units` mapping of the parameter schema (`ddts_jax._params.PARAM_UNITS`),
-    when there is one, takes precedence."""
+    unknown.  The parameter schema's unit (`ddts_jax._schema`) takes precedence."""
+    section, _, name = key.partition(".")
     try:
-        from . import _params
+        from . import _schema
 
-        schema = getattr(_params, "PARAM_UNITS", None)
-        if schema and key in schema:
-            return str(schema[key])
-    except ImportError:  # pragma: no cover
+        for table in (_schema.NUMERIC_KEYS, _schema.OPTIONAL_KEYS):
+            entry = table.get(section, {}).get(name)
+            if entry is not None:
+                return str(entry.unit)
+    except (ImportError, AttributeError):  # pragma: no cover
         pass
     return PARAM_UNITS.get(key, "")
 

@@ -45,7 +45,10 @@ dB and degrees, unwrapped), then gain_db_<axis>, phase_deg_<axis> for the other 
 (cross-coupling: that pose component / commanded amplitude).
 
 Printed per method: the -3 dB bandwidth and the frequency of 90 degrees phase lag of the
-commanded axis (nan where not reached between fmin and fmax).
+commanded axis (nan where not reached between fmin and fmax).  linear: roots of the
+linear transfer function, independent of --n (the plotted linear curve is drawn on a dense
+grid too); dwell: interpolated between the two dwell frequencies around the crossing (the
+line and the plot say so; the CSV holds the dwell frequencies only).
 
 exit status: 0 success; 1 a dwell simulation failed; 2 bad input
 """
@@ -90,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
             check_output_path(path, what, suf)
     check_params_command(args)
     from ..analysis import frequency_response
-    from ..analysis._freqresp import bandwidth
+    from ..analysis._freqresp import bandwidth_text
 
     params, command = load_params_command(args)
     f = np.geomspace(args.fmin, args.fmax, args.n)
@@ -110,9 +113,7 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as err:  # e.g. the centre pose outside the stroke
             raise BadInput(str(err)) from None
     for b in bodes:
-        f3, f90 = bandwidth(b)
-        print(f"ddts: {b.method}: {args.axis} -3 dB bandwidth {f3:.3f} Hz, "
-              f"90 deg phase lag at {f90:.3f} Hz")  # fmt: skip
+        print(f"ddts: {bandwidth_text(b)}")
     files = []
     if args.out is not None:
         rows = [r for b in bodes for r in b.rows()]

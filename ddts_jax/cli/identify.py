@@ -46,7 +46,8 @@ fit (--fit KEY[,KEY]): dotted scalar keys of the parameter file, e.g.
   first time stamp.
 
 outputs:
-  --out FILE.toml      the complete parameter file with the fitted values
+  --out FILE.toml      the --params file (default: the embedded reference facility) with
+                       only the fitted values replaced: comments and layout kept
   --report FILE.json   per key: initial, estimate, std_error, ci95_low, ci95_high;
                        correlation, rms_residual per channel before/after, iterations,
                        converged, wall_s, warnings
@@ -138,7 +139,7 @@ def _run(args: argparse.Namespace) -> int:
     check_params_command(args)
     from ..identify._fit import identify
     from ..identify._logs import load_log, parse_channel_map
-    from ..io import load_command, load_params, save_params
+    from ..io import load_command, load_params
 
     mapping = parse_channel_map(args.map)
     params = load_params(args.params)
@@ -174,7 +175,11 @@ def _run(args: argparse.Namespace) -> int:
 
     outputs = []
     if args.out is not None:
-        outputs.append((args.out, lambda path: save_params(result.params, path)))
+        from ..identify._report import fitted_values, write_fitted_toml
+
+        # the input file (or the embedded reference) with only the fitted values replaced
+        outputs.append((args.out, lambda path: write_fitted_toml(args.params, path,
+                                                                 fitted_values(result))))
     if args.report is not None:
         text = json.dumps(result.report(), indent=2, allow_nan=True) + "\n"
         outputs.append((args.report, bytes_writer(text.encode())))
@@ -188,15 +193,9 @@ def _run(args: argparse.Namespace) -> int:
         fig = plot_fit(problem, result, title=f"ddts identify: {args.log[0]}")
         outputs.append((args.plot, figure_writer(fig)))
 
-    state = "converged" if result.converged else "NOT converged"
-    print(f"ddts identify: {state} after {result.iterations} iterations, "
-          f"{result.wall_s:.1f} s")  # fmt: skip
-    for i, key in enumerate(result.keys):
-        print(f"  {key} = {result.estimate[i]:.6g} +- {result.std_error[i]:.3g} "
-              f"(95%: {result.ci95_low[i]:.6g} .. {result.ci95_high[i]:.6g}; "
-              f"initial {result.initial[i]:.6g})")  # fmt: skip
-    for group, after in result.rms_after.items():
-        print(f"  rms residual {group}: {result.rms_before[group]:.4g} -> {after:.4g}")
+    from ..identify._report import format_report
+
+    print(format_report(result, warnings=False))
     for w in result.warnings:
         print(f"ddts identify: warning: {w}", file=sys.stderr)
     write_outputs(outputs)

@@ -37,7 +37,19 @@ modes.csv columns:
                    shares of the mode's kinetic energy (block-diagonal parts of
                    1/2 u^H M u, summing to 1)
   axis             the table pose component that moves most (kinetic-energy weighted)
-  group            the state group (x_s, p1, q_e, ...) with the largest participation
+  group            the state group with the largest participation:
+                   r_I, euler, v_T, omega   table position, angles, velocity, body rates
+                   q_e, qdot_e              actuator bending, its rate
+                   p1, p2                   cap/rod-side pressure (deviation from the
+                                            valve null pressure)
+                   x_s, xdot_s              position-feedback filter output, rate
+                   a0, a1                   pressure-feedback lag, high-pass outputs
+                   e                        lead-lag compensator output
+                   Q0, Qdot0                servo-valve no-load flow, its rate
+
+Printed: the oscillatory modes below 60 Hz with units; * marks the table resonances
+(mostly table kinetic energy, damping ratio below 0.7).  The plot draws those large,
+coloured by axis and labelled; the other modes small and grey by state group.
 
 --no-friction-band: the coulomb band |ldot| < v_bw acts at rest as a viscous damper
 F_f / v_bw per leg (8e4 N s/m for the reference set) and damps the linear modes strongly;
@@ -93,11 +105,9 @@ def run(args: argparse.Namespace) -> int:
     rows = modes(model)
     band = "no friction band" if args.no_friction_band else "friction band included"
     print(f"ddts: {model.A.shape[0]} states, {len(rows)} modes ({band})")
-    print(f"{'f (Hz)':>9} {'zeta':>7} {'trans':>6} {'rot':>6} {'bend':>6}  axis   group")
-    for m in rows:
-        if m.frequency_hz < 60 and m.imag > 0:
-            print(f"{m.frequency_hz:9.3f} {m.damping_ratio:7.3f} {m.ke_translation:6.2f} "
-                  f"{m.ke_rotation:6.2f} {m.ke_bending:6.2f}  {m.axis:6} {m.group}")  # fmt: skip
+    from ..analysis import format_modes_table
+
+    print(format_modes_table(rows, fmax=60.0))
     files = []
     if args.out is not None:
         files.append((args.out, csv_writer(MODE_COLUMNS, [list(m) for m in rows])))

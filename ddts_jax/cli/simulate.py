@@ -49,7 +49,12 @@ output file (--out), format chosen by the suffix:
     l_p_1 ... l_p_6, ldot_p_1 ... ldot_p_6   actuator lengths and rates
     l_c_1 ... l_c_6                          commanded actuator lengths
     p1_1 ... p1_6, p2_1 ... p2_6, dp_1 ... dp_6
-                                             chamber pressures and dp = p1 - p2
+                                             cap/rod-side pressures as deviations
+                                             from the valve null pressure p_s/2 (so
+                                             negative values are normal; absolute
+                                             P = p_s/2 + p), and dp = p1 - p2
+  with hydraulics.p_s (supply pressure, Pa) in the parameter file, a warning on stderr
+  names the legs and times where an absolute pressure leaves [0, p_s]
   read it back with ddts_jax.io.read_results(path) -> (columns, data)
 
 plot (--plot FILE.png, .pdf or .svg): pose against command (mm, mrad), leg lengths l_p with their
@@ -110,8 +115,18 @@ def _run(args: argparse.Namespace) -> int:
     sol = simulate(params, command, args.t1, rate=args.rate, throw=False, progress=progress)
     n_steps = int(sol.stats["num_steps"])
     if int(sol.status) != 0:
-        fail(f"simulation failed: {sol.reason()} at t = {float(sol.t_end):.6g} s")
+        from .._outputs import format_stroke_failure, stroke_failure
+
+        legs = format_stroke_failure(stroke_failure(sol, params))
+        fail(f"simulation failed: {sol.reason()} at t = {float(sol.t_end):.6g} s"
+             + (f": {legs}" if legs else ""))  # fmt: skip
         return EXIT_FAILED
+    if getattr(params.hydraulics, "p_s", None) is not None:
+        from .._outputs import format_pressure_excursions, pressure_excursions, supply_pressure
+
+        p_s = supply_pressure(params)
+        for line in format_pressure_excursions(pressure_excursions(sol, p_s), p_s):
+            print(f"ddts: warning: {line}", file=sys.stderr)
 
     columns, data = results_table(sol)
     outputs = []

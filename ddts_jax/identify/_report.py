@@ -41,11 +41,11 @@ def format_estimates(result) -> list[str]:
     return lines
 
 
-def format_report(result, *, min_correlation: float = 0.5) -> str:
+def format_report(result, *, min_correlation: float = 0.5, warnings: bool = True) -> str:
     """The identification summary as text (several lines, units everywhere).
 
     **Arguments:** an `IdentifyResult`; `min_correlation`: list parameter pairs correlated
-    at least this much.
+    at least this much; `warnings`: end with the warnings (`warning: ...` lines).
     """
     state = "converged" if result.converged else "NOT converged"
     lines = [f"ddts identify: {state} after {result.iterations} iterations "
@@ -69,7 +69,8 @@ def format_report(result, *, min_correlation: float = 0.5) -> str:
                          f"{format_value(after, unit, 4)}")  # fmt: skip
     lines.append(f"condition number of J^T J {result.condition_number:.3g}, residual variance "
                  f"factor s^2 = {result.s2:.3g} (1 when the noise levels are right)")  # fmt: skip
-    lines += [f"warning: {w}" for w in result.warnings]
+    if warnings:
+        lines += [f"warning: {w}" for w in result.warnings]
     return "\n".join(lines)
 
 
