@@ -40,7 +40,8 @@ def direct(params, command):
 def _stderr_line(capsys) -> str:
     err = capsys.readouterr().err
     assert "Traceback" not in err
-    lines = err.splitlines()
+    # progress lines ("ddts: simulating ... ...") are not the message
+    lines = [x for x in err.splitlines() if not x.endswith("...")]
     assert len(lines) == 1, err
     return lines[0]
 
@@ -138,9 +139,10 @@ def test_failing_simulation_exits_1_and_writes_nothing(tmp_path, capsys, failing
     assert main(argv) == 1
     line = _stderr_line(capsys)
     assert re.fullmatch(
-        r"ddts: simulation failed: stroke limit exceeded at t = [0-9.e+-]+ s", line
+        r"ddts: simulation failed: stroke limit exceeded at t = [0-9.e+-]+ s: leg [1-6] "
+        r"reached the (lower|upper) end of its stroke .*", line
     ), line
-    t_fail = float(line.split("at t = ")[1].removesuffix(" s"))
+    t_fail = float(line.split("at t = ")[1].split(" s")[0])
     assert 0.0 < t_fail <= float(T1)
     assert sorted(os.listdir(tmp_path)) == [failing_command.name]
 
@@ -148,7 +150,7 @@ def test_failing_simulation_exits_1_and_writes_nothing(tmp_path, capsys, failing
 def test_failure_time_is_the_event_time(tmp_path, capsys, failing_command):
     assert main(["simulate", "--command", str(failing_command), "--t1", T1]) == 1
     line = _stderr_line(capsys)
-    t_fail = float(line.split("at t = ")[1].removesuffix(" s"))
+    t_fail = float(line.split("at t = ")[1].split(" s")[0])
     assert 0.05 < t_fail < 0.15
 
 

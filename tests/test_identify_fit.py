@@ -15,8 +15,8 @@ import pytest
 import ddts_jax as ddts
 from ddts_jax.cli import main
 from ddts_jax.identify import identify, load_log
-from ddts_jax.identify._loss import _residuals_of, build_problem
 from ddts_jax.identify._fit import _rj
+from ddts_jax.identify._loss import _residuals_of, build_problem
 from ddts_jax.identify._plot import _predict
 from ddts_jax.io import save_results
 
@@ -232,9 +232,10 @@ def test_fitted_toml_keeps_the_input_file(params, fit, tmp_path):
     before, after = src.read_text().splitlines(), out.read_text().splitlines()
     assert len(before) == len(after)
     changed = [(a, b) for a, b in zip(before, after) if a != b]
-    names = [k.split(".")[1] for k in KEYS]
     assert len(changed) == len(KEYS)
-    for (a, b), name in zip(sorted(changed), sorted(names)):
+    assert sorted(a.split("=")[0].strip() for a, _ in changed) == sorted(
+        k.split(".")[1] for k in KEYS)  # fmt: skip
+    for a, b in changed:  # the key, its alignment and its comment unchanged
         assert a.split("=")[0] == b.split("=")[0] and a.split("#")[1] == b.split("#")[1]
     fitted = ddts.load_params(out)
     np.testing.assert_array_equal(truth_values(fitted), result.estimate)

@@ -67,7 +67,8 @@ def test_figure_bytes_by_suffix(tmp_path):
         save_figure(fig, tmp_path / f"f{suf}")
         assert (tmp_path / f"f{suf}").read_bytes() == data
     assert figure_png_bytes(fig) == figure_bytes(fig, ".png")  # the old name still works
-    with pytest.raises(ValueError, match=r"unknown figure format '.jpg'; use one of .png, .pdf, .svg"):
+    with pytest.raises(ValueError,
+                       match=r"unknown figure format '.jpg'; use one of .png, .pdf, .svg"):
         figure_bytes(fig, ".jpg")
 
 

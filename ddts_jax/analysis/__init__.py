@@ -4,30 +4,25 @@ Built on the model core (`vector_field`, `initial_state`, `simulate`); host-side
 for eigenvalues and fits, JAX for the exact Jacobians and the vmapped sine dwells.
 """
 
-from ._freqresp import (
-    BODE_AXES as BODE_AXES,
-    Bode as Bode,
-    bandwidth as bandwidth,
-    bandwidth_text as bandwidth_text,
-    frequency_response as frequency_response,
-    linear_bandwidth as linear_bandwidth,
-)
-from ._linearize import (
-    LinearModel as LinearModel,
-    frozen_states as frozen_states,
-    linearize as linearize,
-    state_names as state_names,
-)
-from ._modes import (
-    GROUP_DESCRIPTIONS as GROUP_DESCRIPTIONS,
-    MODE_COLUMNS as MODE_COLUMNS,
-    MODE_UNITS as MODE_UNITS,
-    Mode as Mode,
-    format_modes_table as format_modes_table,
-    is_table_resonance as is_table_resonance,
-    modes as modes,
-    oil_column_modes as oil_column_modes,
-    open_loop as open_loop,
-    table_modes as table_modes,
-)
-from ._workspace import Workspace as Workspace, workspace as workspace
+from ._freqresp import BODE_AXES as BODE_AXES
+from ._freqresp import Bode as Bode
+from ._freqresp import bandwidth as bandwidth
+from ._freqresp import bandwidth_text as bandwidth_text
+from ._freqresp import frequency_response as frequency_response
+from ._freqresp import linear_bandwidth as linear_bandwidth
+from ._linearize import LinearModel as LinearModel
+from ._linearize import frozen_states as frozen_states
+from ._linearize import linearize as linearize
+from ._linearize import state_names as state_names
+from ._modes import GROUP_DESCRIPTIONS as GROUP_DESCRIPTIONS
+from ._modes import MODE_COLUMNS as MODE_COLUMNS
+from ._modes import MODE_UNITS as MODE_UNITS
+from ._modes import Mode as Mode
+from ._modes import format_modes_table as format_modes_table
+from ._modes import is_table_resonance as is_table_resonance
+from ._modes import modes as modes
+from ._modes import oil_column_modes as oil_column_modes
+from ._modes import open_loop as open_loop
+from ._modes import table_modes as table_modes
+from ._workspace import Workspace as Workspace
+from ._workspace import workspace as workspace

@@ -60,7 +60,8 @@ def plot_modes(rows, title: str = "Modes of the linearised closed loop", *, tabl
 
     Left: damping ratio against natural frequency (log; real modes at zeta = 1); the table
     resonances (`table`, a list of `Mode`s, default those for which `is_table_resonance`
-    holds) as large markers coloured by their dominant axis and labelled with axis and frequency (labels of nearly
+    holds) as large markers coloured by their dominant axis and labelled with axis and
+    frequency (labels of nearly
     equal modes merged, label positions spread so that they do not overlap); the other
     modes small and grey, one marker per state-group category (legend below: what each
     group is).  Right: the eigenvalues in the s-plane, Re and Im of lambda / 2 pi in Hz,

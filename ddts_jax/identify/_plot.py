@@ -19,7 +19,8 @@ _UNITS = {"l_p": (("m", 1.0), ("mm", 1e3)), "ldot_p": (("m/s", 1.0), ("mm/s", 1e
           "dp": (("MPa", 1e-6), ("kPa", 1e-3))}  # fmt: skip
 _POSE_UNITS = {"x_I": (("m", 1.0), ("mm", 1e3)), "y_I": (("m", 1.0), ("mm", 1e3)),
                "z_I": (("m", 1.0), ("mm", 1e3)), "theta": (("rad", 1.0), ("mrad", 1e3)),
-               "psi": (("rad", 1.0), ("mrad", 1e3)), "phi": (("rad", 1.0), ("mrad", 1e3))}  # fmt: skip
+               "psi": (("rad", 1.0), ("mrad", 1e3)),
+               "phi": (("rad", 1.0), ("mrad", 1e3))}  # fmt: skip
 
 _predict = eqx.filter_jit(predict)
 
