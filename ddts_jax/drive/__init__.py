@@ -1,0 +1,38 @@
+"""Drive iteration: the command that makes the DDTS table reproduce a target motion.
+
+`iterate(params, target, t1)` returns a `DriveResult` whose `drive` is a `TableCommand`
+(save it with `DriveResult.save` or `ddts_jax.save_command`).  Two methods: the classic FRF
+update with the regularised inverse of the linearised closed loop, and Gauss-Newton on the
+nonlinear model (batched forward-mode autodiff through the solve) in an FRF-preconditioned
+subspace.  Facility limits (`DriveLimits`) are checked on every candidate; `robustness`
+replays a drive on perturbed facilities.  See docs/drive.md.
+"""
+
+from ._frf import (
+    FRFInverse as FRFInverse,
+    closed_loop_frf as closed_loop_frf,
+    frequencies as frequencies,
+    frf_inverse as frf_inverse,
+    regularised_inverse as regularised_inverse,
+)
+from ._grid import SplineMap as SplineMap, knot_grid as knot_grid
+from ._iterate import (
+    METHODS as METHODS,
+    DriveResult as DriveResult,
+    error_weights as error_weights,
+    iterate as iterate,
+    peak_error as peak_error,
+)
+from ._limits import (
+    LIMIT_NAMES as LIMIT_NAMES,
+    DriveLimits as DriveLimits,
+    LimitViolation as LimitViolation,
+    check_kinematics as check_kinematics,
+    check_response as check_response,
+)
+from ._robust import (
+    ROBUST_KEYS as ROBUST_KEYS,
+    ROBUST_REL as ROBUST_REL,
+    perturbed_facilities as perturbed_facilities,
+)
+from ._robustness import robustness as robustness
