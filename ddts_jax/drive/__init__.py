@@ -36,3 +36,4 @@ from ._robust import (
     perturbed_facilities as perturbed_facilities,
 )
 from ._robustness import robustness as robustness
+from ._targets import docking_target as docking_target

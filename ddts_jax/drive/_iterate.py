@@ -305,18 +305,24 @@ def iterate(
         viol = check_response(params, sol, limits)
         viol += check_kinematics(params, cmd, tf, limits, "drive")
         viol = [v for v in viol if v.limit != "command acceleration" or v.where == "drive"]
-        errs = [r_f - pose]
+        # errors against the reference (the target, scaled when the limits need it): on
+        # the facility, then on each member of the robust batch
+        ref_f = np.where(iterated, _scaled(r_f[0], r_f, scale), r_f)
+        errs = [ref_f - pose]
         if batch is not None:
             pb, status, _ = batch_response(batch, cmd, t1, rate, rtol, max_steps)
-            errs += list(r_f[None] - pb)
+            errs += list(ref_f[None] - pb)
+        peaks = [peak_error(e, tf, settle, ax) for e in errs]
         return {"cmd": cmd, "sol": sol, "pose": pose, "viol": viol, "errors": errs,
-                "peak": max(peak_error(e, tf, settle, ax) for e in errs),
+                "peak": max(peaks), "peak_target": peak_error(r_f - pose, tf, settle, ax),
+                "peak_batch": max(peaks[1:]) if batch is not None else None,
+                "peak_reference": peaks[0] if scale < 1 else None,
                 "rms": float(np.sqrt(np.mean([rms_error(e, tf, settle, ax)**2 for e in errs])))}  # fmt: skip
 
     # the target itself, scaled to what the limits allow kinematically
+    iterated = np.isin(np.arange(6), ax)[None, :]
     scale, violations = _fit_kinematics(params, tk, tf, r_k, external, limits)
     ref = _scaled(r_k[0], r_k, scale)
-    iterated = np.isin(np.arange(6), ax)[None, :]
     d = np.where(iterated, ref, r_k)
     cur = evaluate(d)
     for _ in range(8):  # the plain command must be feasible: scale further if it is not
@@ -338,10 +344,8 @@ def iterate(
     K = frf_inverse(G, f, tk.size, ax, mu=mu, f_pass=f_pass, f_stop=f_stop)
 
     def frf_step(state):
-        # the mean error over the facilities (one without `robust`), aimed at the
-        # (possibly scaled) reference: ref - y = (r - y) - (r - ref)
+        # the mean error against the reference over the facilities (one without `robust`)
         e = np.mean([_to_knots(err, tf, tk) for err in state["errors"]], axis=0)
-        e = e - (r_k - ref)
         return gain * np.asarray(K(jnp.asarray(w_k * e)))
 
     best = (cur["peak"], 0, d, cur) if not cur["viol"] else (np.inf, -1, d, cur)
@@ -398,6 +402,7 @@ def iterate(
             "facilities": int(len(s_best["errors"]) - 1),
             "peak_error_before": [peak_error(e, tf, settle, ax) for e in plain["errors"][1:]],
             "peak_error_after": [peak_error(e, tf, settle, ax) for e in s_best["errors"][1:]],
+            "worst_before": plain["peak_batch"], "worst_after": s_best["peak_batch"],
         }  # fmt: skip
     e_before = r_f - plain["pose"]
     e_after = r_f - s_best["pose"]
@@ -422,10 +427,10 @@ def iterate(
 
 def _record(k, method, state, tf, settle, accepted, step, t_start) -> dict:
     e = state["errors"][0]
-    return {
+    out = {
         "iteration": k,
         "method": "plain" if k == 0 else ("frf" if method == "frf" or k == 1 else method),
-        "peak_error": state["peak"],
+        "peak_error": state["peak_target"],
         "rms_error": state["rms"],
         "peak_by_axis": peak_by_axis(e, tf, settle),
         "accepted": bool(accepted),
@@ -433,3 +438,8 @@ def _record(k, method, state, tf, settle, accepted, step, t_start) -> dict:
         "violations": [v.message() for v in state["viol"]],
         "wall_s": time.perf_counter() - t_start,
     }
+    if state["peak_batch"] is not None:
+        out["peak_error_batch"] = state["peak_batch"]
+    if state["peak_reference"] is not None:
+        out["peak_error_reference"] = state["peak_reference"]
+    return out
