@@ -37,3 +37,4 @@ from ._robust import (
 )
 from ._robustness import robustness as robustness
 from ._targets import docking_target as docking_target
+from ._plot import plot_drive as plot_drive

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._commands import POSE_NAMES, AbstractCommand, TableCommand
+from .._errors import InputError
 from .._params import Params
 from .._simulate import sample_times, simulate
 from ._frf import closed_loop_frf, frequencies, frf_inverse
@@ -174,11 +175,11 @@ def _axes_indices(axes) -> tuple[int, ...]:
         return tuple(range(6))
     names = [axes] if isinstance(axes, str) else list(axes)
     if not names:
-        raise ValueError("axes must name at least one of " + ", ".join(POSE_NAMES))
+        raise InputError(argument="axes", value=axes, what="must name at least one of " + ", ".join(POSE_NAMES))
     out = []
     for a in names:
         if a not in POSE_NAMES:
-            raise ValueError(f"axes: unknown axis {a!r}; use {', '.join(POSE_NAMES)}")
+            raise InputError(argument="axes", value=a, what=f"unknown axis; use {', '.join(POSE_NAMES)}")
         out.append(POSE_NAMES.index(a))
     return tuple(sorted(set(out)))
 
@@ -263,32 +264,32 @@ def iterate(
     - `tol`: stop when the peak error is at most `tol`.
     - `progress`: called with each iteration's record.
 
-    **Returns:** a `DriveResult`.  Raises `ValueError` naming the argument for bad options.
+    **Returns:** a `DriveResult`.  Raises `InputError` naming the argument for bad options.
     """
     t_start = time.perf_counter()
     limits = DriveLimits() if limits is None else limits
     if method not in METHODS:
-        raise ValueError(f"method {method!r}: use one of {', '.join(METHODS)}")
+        raise InputError(argument="method", value=method, what=f"use one of {', '.join(METHODS)}")
     if robust and method != "frf":
-        raise ValueError("robust=True needs method='frf'")
+        raise InputError(argument="robust", value=robust, what="needs method 'frf'")
     if int(iterations) != iterations or iterations < 0:
-        raise ValueError(f"iterations must be a non-negative integer, got {iterations!r}")
+        raise InputError(argument="iterations", value=iterations, what="must be a non-negative integer")
     ax = _axes_indices(axes)
     if t1 is None:
         if not isinstance(target, TableCommand):
-            raise ValueError("t1 is needed for a target that is not a TableCommand")
+            raise InputError(argument="t1", what="needed for a target that is not a TableCommand")
         t1 = float(np.asarray(target.knots)[-1])
     t1 = float(t1)
     if not t1 > 0:
-        raise ValueError(f"t1 must be positive, got {t1}")
+        raise InputError(argument="t1", value=t1, what="must be positive")
     if not 0 < knot_spacing <= t1 / 3:
-        raise ValueError(f"knot_spacing must be in (0, t1/3], got {knot_spacing}")
+        raise InputError(argument="knot_spacing", value=knot_spacing, what=f"must be in (0, t1/3] (t1 = {t1:g} s)")
     if not rate * knot_spacing >= 2:
-        raise ValueError(f"rate must be at least 2/knot_spacing, got rate={rate}")
+        raise InputError(argument="rate", value=rate, what=f"must be at least 2/knot_spacing = {2 / knot_spacing:g} Hz")
     if not 0 <= settle < t1:
-        raise ValueError(f"settle must be in [0, t1), got {settle}")
+        raise InputError(argument="settle", value=settle, what=f"must be in [0, t1) (t1 = {t1:g} s)")
     if not gain > 0:
-        raise ValueError(f"gain must be positive, got {gain}")
+        raise InputError(argument="gain", value=gain, what="must be positive")
 
     external = target.external
     tk = knot_grid(t1, knot_spacing)

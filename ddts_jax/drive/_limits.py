@@ -17,6 +17,7 @@ import numpy as np
 
 from .._commands import AbstractCommand
 from .._kinematics import leg_commands
+from .._errors import InputError
 from .._params import Params
 
 #: limit names, in the order they are checked.
@@ -44,7 +45,8 @@ class DriveLimits:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if not (np.isfinite(v) and (v >= 0 if f.name == "stroke_margin" else v > 0)):
-                raise ValueError(f"DriveLimits.{f.name} must be a positive number, got {v!r}")
+                raise InputError(argument=f"limits.{f.name}", value=v,
+                                 what="must be a positive number")
 
 
 @dataclasses.dataclass(frozen=True)
