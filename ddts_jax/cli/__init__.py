@@ -28,6 +28,7 @@ VERBS: tuple[str, ...] = (
     "simulate",
     "sweep",
     "identify",
+    "drive",
     "modes",
     "freqresp",
     "workspace",

@@ -37,4 +37,11 @@ from ._robust import (
 )
 from ._robustness import robustness as robustness
 from ._targets import docking_target as docking_target
-from ._plot import plot_drive as plot_drive
+
+
+def plot_drive(result, *, title=None):
+    """The drive-iteration figure of a `DriveResult` (`_plot.plot_drive`; matplotlib is
+    imported only when a figure is made)."""
+    from ._plot import plot_drive as _plot_drive
+
+    return _plot_drive(result, title=title)

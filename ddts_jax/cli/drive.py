@@ -1,0 +1,208 @@
+"""`ddts drive`: drive iteration, the command that makes the table reproduce a target."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from ._common import (
+    EXIT_FAILED,
+    EXIT_OK,
+    PLOT_SUFFIXES,
+    BadInput,
+    Subcommand,
+    add_params_command,
+    bytes_writer,
+    check_outputs,
+    check_params_command,
+    fail,
+    figure_writer,
+    non_negative_float,
+    positive_float,
+    say,
+    source_name,
+    write_outputs,
+)
+
+AXES = ("x_I", "y_I", "z_I", "theta", "psi", "phi")
+METHODS = ("frf", "gauss-newton")
+DEFAULTS = {"iterations": 10, "method": "frf", "knot_spacing": 0.01, "rate": 1000.0,
+            "settle": 0.0, "stroke_margin": 0.0, "max_leg_velocity": 0.5,
+            "max_pressure_deviation": 10.0, "max_command_acceleration": 10.0}  # fmt: skip
+
+EPILOG = f"""\
+The target is a pose history, a CSV file with the columns t, x_I, y_I, z_I, theta, psi,
+phi (SI units, radians; t from 0, strictly increasing, any rate; the format of a 'table'
+command).  The drive is a pose history in the same format on a uniform knot grid
+(--knot-spacing), replayed by a C2 cubic spline: --out drive.csv writes it and drive.toml
+beside it, a command file ([command] type = "table", file = "drive.csv") that replays it:
+  ddts simulate --command drive.toml --t1 <end of the target>
+reproduces the reported error.
+
+Iteration 0 is the plain command (the target itself).  Each iteration simulates the drive
+on the nonlinear model and corrects it:
+  frf           d += K (r - y), K the regularised inverse of the closed loop linearised at
+                the target's pose at t = 0 (Tikhonov 1e-3, tapered off between 15 and 25 Hz)
+  gauss-newton  Levenberg-Marquardt on the nonlinear model, Jacobian by batched
+                forward-mode autodiff in a subspace of FRF directions (per axis and 2 s
+                window), started from the FRF method's first iterate; slower
+The error is the table pose minus the target over t >= --settle (the table starts at rest:
+a target already moving at t = 0 cannot be followed at first), on the iterated --axes,
+sampled at --rate; the peak is over time and axes, in m and rad.  The best iterate is kept.
+
+Limits, checked on every candidate (a candidate over a limit is retried with half the step,
+twice, then the iteration stops): the stroke [l_0 + margin, l_0 + l_pm - margin], |ldot_p|,
+|dp - dp(0)| and the commanded leg acceleration |lddot_c|.  A target that itself exceeds a
+limit is scaled about its pose at t = 0 until it fits; the best feasible drive is written
+and the limit, leg and time are printed (exit 1).
+
+--robust optimises over the 8 facilities with beta_e, K_c and F_f each 5 % low or high
+(one vmapped batch; the update uses their mean error; frf only).  The report then gives
+their peak errors; 'ddts_jax.drive.robustness' replays any drive on them.
+
+report (--report FILE.json): peak and rms error before and after, per axis, after every
+iteration, the limits and the largest value of each limited quantity, wall time.
+plot (--plot FILE.png, .pdf or .svg): target and table pose, error before and after,
+error per iteration, and the correction.
+
+exit status:
+  0  success
+  1  a limit stopped the iteration (one line: limit, leg, time); the best feasible drive,
+     report and plot are still written
+  2  bad input (arguments, target, parameter file, output paths); nothing written
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--target", metavar="FILE.csv", type=Path, required=True,
+                   help="target pose history (CSV: t, x_I, y_I, z_I, theta, psi, phi)")  # fmt: skip
+    add_params_command(p, command=False)
+    p.add_argument("--axes", metavar="AXES", default=None,
+                   help="comma-separated axes to iterate on, of " + ", ".join(AXES)
+                        + " (default: all six)")  # fmt: skip
+    p.add_argument("--out", metavar="FILE.csv", type=Path, required=True,
+                   help="drive pose history (CSV); FILE.toml beside it replays it")
+    p.add_argument("--report", metavar="FILE.json", type=Path, default=None,
+                   help="JSON report (default: none)")
+    p.add_argument("--plot", metavar="FILE.png", type=Path, default=None,
+                   help="figure (.png, .pdf or .svg; default: none)")
+    p.add_argument("--iterations", metavar="N", type=int, default=DEFAULTS["iterations"],
+                   help=f"updates after the plain command (default {DEFAULTS['iterations']})")
+    p.add_argument("--method", choices=METHODS, default=DEFAULTS["method"],
+                   help=f"frf or gauss-newton (default {DEFAULTS['method']})")
+    p.add_argument("--settle", metavar="SECONDS", type=non_negative_float("seconds"),
+                   default=DEFAULTS["settle"],
+                   help=f"error before this time not counted, s (default {DEFAULTS['settle']:g})")
+    p.add_argument("--knot-spacing", metavar="SECONDS", type=positive_float("seconds"),
+                   default=DEFAULTS["knot_spacing"],
+                   help=f"drive knot spacing, s (default {DEFAULTS['knot_spacing']:g})")
+    p.add_argument("--rate", metavar="HZ", type=positive_float("Hz"), default=DEFAULTS["rate"],
+                   help=f"error evaluation rate, Hz (default {DEFAULTS['rate']:g})")
+    p.add_argument("--robust", action="store_true",
+                   help="optimise over 8 facilities with beta_e, K_c, F_f +-5 %% (frf only)")
+    p.add_argument("--stroke-margin", metavar="M", type=non_negative_float("m"),
+                   default=DEFAULTS["stroke_margin"],
+                   help=f"clearance kept to both stroke ends, m (default {DEFAULTS['stroke_margin']:g})")
+    p.add_argument("--max-leg-velocity", metavar="M/S", type=positive_float("m/s"),
+                   default=DEFAULTS["max_leg_velocity"],
+                   help=f"largest |ldot_p|, m/s (default {DEFAULTS['max_leg_velocity']:g})")
+    p.add_argument("--max-pressure-deviation", metavar="MPA", type=positive_float("MPa"),
+                   default=DEFAULTS["max_pressure_deviation"],
+                   help="largest |dp - dp(0)| per leg, MPa "
+                        f"(default {DEFAULTS['max_pressure_deviation']:g})")  # fmt: skip
+    p.add_argument("--max-command-acceleration", metavar="M/S2", type=positive_float("m/s^2"),
+                   default=DEFAULTS["max_command_acceleration"],
+                   help="largest commanded leg acceleration |lddot_c|, m/s^2 "
+                        f"(default {DEFAULTS['max_command_acceleration']:g})")  # fmt: skip
+
+
+def _axes(text: str | None):
+    if text is None:
+        return None
+    names = [a.strip() for a in text.split(",") if a.strip()]
+    for a in names:
+        if a not in AXES:
+            raise BadInput(f"--axes: unknown axis {a!r}; use {', '.join(AXES)}")
+    if not names:
+        raise BadInput("--axes: name at least one axis")
+    return names
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.out.suffix.lower() != ".csv":
+        raise BadInput(f"output file {args.out}: must be a .csv file (FILE.toml is written "
+                       "beside it)")  # fmt: skip
+    check_outputs((args.out, "output file", (".csv",)),
+                  (args.out.with_suffix(".toml"), "command file", (".toml",)),
+                  (args.report, "report file", (".json",)),
+                  (args.plot, "plot file", PLOT_SUFFIXES))  # fmt: skip
+    if args.target.suffix.lower() != ".csv":
+        raise BadInput(f"--target {args.target}: must be a CSV pose history (.csv)")
+    if args.iterations < 0:
+        raise BadInput(f"--iterations {args.iterations}: must be at least 0")
+    if args.robust and args.method != "frf":
+        raise BadInput("--robust: needs --method frf")
+    axes = _axes(args.axes)
+    check_params_command(args)
+
+    import tomli_w
+
+    from .._commands import TableCommand
+    from ..drive import DriveLimits, iterate
+    from ..io import command_to_dict, load_params, read_pose_table
+
+    t, poses = read_pose_table(args.target)  # InputError naming the file: exit 2
+    if abs(float(t[0])) > 1e-12:
+        raise BadInput(f"--target {args.target}: t starts at {float(t[0]):g} s, must start at 0")
+    params = load_params(args.params)
+    target = TableCommand.from_samples(t, poses)
+    limits = DriveLimits(stroke_margin=args.stroke_margin, leg_velocity=args.max_leg_velocity,
+                         pressure_deviation=args.max_pressure_deviation * 1e6,
+                         command_acceleration=args.max_command_acceleration)  # fmt: skip
+
+    def progress(rec):
+        say(f"iteration {rec['iteration']} ({rec['method']}): peak error "
+            f"{rec['peak_error']:.3e}, rms {rec['rms_error']:.3e}"
+            + ("" if rec["accepted"] else " (rejected)"))  # fmt: skip
+
+    say(f"drive iteration on {args.target} (t = 0 .. {float(t[-1]):g} s), compiling ...")
+    res = iterate(params, target, float(t[-1]), method=args.method,
+                  iterations=args.iterations, axes=axes, knot_spacing=args.knot_spacing,
+                  rate=args.rate, settle=args.settle, limits=limits, robust=args.robust,
+                  progress=progress)  # fmt: skip
+
+    csv_name = args.out.name
+    lines = ["t," + ",".join(AXES)]
+    lines += [",".join(repr(float(x)) for x in (ti, *row))
+              for ti, row in zip(res.t_knots, res.values, strict=True)]  # fmt: skip
+    toml_text = ("# DDTS drive written by ddts drive (replay: ddts simulate --command "
+                 f"{args.out.with_suffix('.toml').name} --t1 {float(t[-1]):g}).\n\n")
+    toml_text += tomli_w.dumps(command_to_dict(res.drive, csv_name))
+    outputs = [(args.out, bytes_writer(("\n".join(lines) + "\n").encode())),
+               (args.out.with_suffix(".toml"), bytes_writer(toml_text.encode()))]  # fmt: skip
+    if args.report is not None:
+        rep = res.report() | {"target": str(args.target),
+                              "params": source_name(args.params, "ddts_reference")}
+        outputs.append((args.report, bytes_writer(json.dumps(rep, indent=2).encode())))
+    if args.plot is not None:
+        from ..drive import plot_drive
+
+        outputs.append((args.plot, figure_writer(plot_drive(res))))
+    write_outputs(outputs)
+    if not res.feasible:
+        fail(res.message())
+        return EXIT_FAILED
+    print(f"ddts: {res.message()}")
+    return EXIT_OK
+
+
+SUBCOMMAND = Subcommand(
+    name="drive",
+    help="drive iteration: the command that makes the table reproduce a target motion",
+    description="Find the command (drive) under which the simulated table reproduces a\n"
+    "target pose history: FRF or Gauss-Newton iteration on the nonlinear model.",
+    epilog=EPILOG,
+    add_arguments=add_arguments,
+    run=run,
+)
