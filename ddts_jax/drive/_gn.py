@@ -2,9 +2,8 @@
 
 The drive is the cubic spline of its knot values v (`SplineMap`), the residual the weighted
 pose error e(v) = w (r - y(v)) on the knot grid.  A full Gauss-Newton step needs J^T, and
-reverse mode through the diffrax solve measured 43x the cost of a forward solve (a 2 s run,
-`docs/drive.md`), against 2.4x for one forward-mode JVP and about 0.9x per tangent in a batch
-of 8.  So the step is taken in a subspace whose Jacobian costs one batched JVP:
+reverse mode through the diffrax solve costs many forward solves, against about one per
+tangent for a batch of forward-mode JVPs (`benchmarks/drive_ad_cost.json`).  So the step is taken in a subspace whose Jacobian costs one batched JVP:
 
     d_{k+1} = d_k + D c,   c = argmin |e - (w J) D c|^2 + lambda |diag(M^T M)^(1/2) c|^2,
 
