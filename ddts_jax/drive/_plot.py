@@ -43,13 +43,13 @@ def plot_drive(result, *, title: str | None = None) -> Figure:
                                                           f"{result.best_iteration})")):  # fmt: skip
         e = np.max(np.abs(target - pose)[:, idx], axis=1)
         ax.semilogy(t, 1e3 * np.maximum(e, floor), color=color, lw=1.0, label=label)
+    title = "pose error before and after"
     if result.settle > 0:
         ax.axvspan(0, result.settle, color="0.9", zorder=0)
-        ax.text(0.5 * result.settle, 0.97, "not\ncounted", transform=ax.get_xaxis_transform(),
-                ha="center", va="top", fontsize=8, color="0.4")  # fmt: skip
+        title += f" (grey: t < {result.settle:g} s, not counted)"
     ax.set_xlabel("time [s]")
     ax.set_ylabel("largest |target - table| over the axes [mm, mrad]")
-    ax.set_title("pose error before and after")
+    ax.set_title(title)
     ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.14), ncol=2, frameon=False)
 
     ax = axs[1, 0]
@@ -83,8 +83,7 @@ def plot_drive(result, *, title: str | None = None) -> Figure:
     ax.set_xlabel("time [s]")
     ax.set_ylabel("drive - target [mm, mrad]")
     ax.set_title("correction of the command")
-    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.14), ncol=6, frameon=False,
-              fontsize=8)  # fmt: skip
+    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.14), ncol=3, frameon=False)
     fig.suptitle(title or f"Drive iteration: peak error {1e3 * result.peak_before:.3g} -> "
                           f"{1e3 * result.peak_after:.3g} mm/mrad ({result.improvement:.0f}x)")
     return fig
