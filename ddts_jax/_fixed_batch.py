@@ -1,0 +1,483 @@
+"""`fixed_step_batch`: a lean fixed-step integrator for batches of facilities.
+
+`simulate_batch` (diffrax, one shared adaptive step) spends ~40 % of a member-step outside the
+vector field: step control, output interpolation, saving, masking (benchmarks/README.md).
+For throughput work at a *known* accuracy a fixed step does without all of that: the step is a
+`lax.scan` over n = (t1 - t0) / dt steps of B members at once ((B, 90) arrays, one vmapped
+vector field per stage), outputs are taken at step ends (every `save_every` steps) and the
+sweep metrics can be accumulated on the fly instead of saving a time history.
+
+Methods (`method=`):
+
+- ``"rk4"``: the classical Runge-Kutta scheme (4 evaluations per step).  Stable to about
+  dt = 4.6 ms on the reference facility (fastest closed-loop poles |lambda| ~ 601 1/s).
+- ``"tsit5"``: the 5th-order solution of diffrax's `Tsit5` tableau (6 evaluations per step;
+  no error estimate is formed).  Stable to about 5 ms.
+- ``"etdrk4"``: Cox & Matthews' exponential time-differencing RK4 (4 evaluations per step).
+  The fastest closed-loop poles belong to the *linear, constant-coefficient* servo elements
+  (position-feedback filter x_s/xdot_s: -421 +- 428j; pressure feedback a0/a1: -558;
+  servo valve Q0/Qdot0: -357 +- 329j).  Their 2x2 diagonal blocks L of the Jacobian (taken
+  per member at the initial state) are integrated exactly (matrix phi-functions of h L,
+  computed once per solve), the rest N(y) = f(y) - L y explicitly; for every other state the
+  scheme is exactly classical RK4.  The step limit then moves to the lightly damped bending
+  modes (|lambda| ~ 300 1/s on the imaginary axis: RK4's limit 2.83 / 300 ~ 9 ms).
+  Optionally (`etd_bending=True`) the bending blocks (q_e, qdot_e per leg and axis) join L as
+  well (frozen at y0: their stiffness depends weakly on the leg length, the difference stays
+  in N).
+
+Failures: a member whose state turns non-finite or leaves the stroke [l_0, l_0 + l_pm] is
+frozen at its last good step end (status 2 or 3, `t_end` that step's time, to within dt); the
+others go on.  Everything is differentiable (`jax.grad` through the scan with each step
+rematerialised; `jax.jacfwd`).  L and the phi-functions are held constant under
+differentiation (`stop_gradient`): they only choose the splitting, and the scheme is
+consistent for any L.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._commands import AbstractCommand
+from ._equilibrium import initial_state
+from ._kinematics import actuator_frames, leg_commands, leg_vectors, rotation_matrix
+from ._params import Params
+from ._simulate import STATUS_NONFINITE, STATUS_OK, STATUS_STROKE
+from ._state import LAYOUT, N_STATES, State
+from ._vector_field import vector_field
+
+METHODS = ("rk4", "tsit5", "etdrk4")
+
+
+def _offsets() -> dict[str, int]:
+    out, i = {}, 0
+    for name, width, _ in LAYOUT:
+        out[name] = i
+        i += width
+    return out
+
+
+_OFF = _offsets()
+#: the servo chain of each leg: a linear, constant-coefficient system (position filter,
+#: pressure feedback, lead-lag, valve) driven by l_p, p1 - p2 and the command.
+SERVO_GROUPS = ("x_s", "xdot_s", "a0", "a1", "e", "Q0", "Qdot0")
+#: only the fastest elements (2x2 blocks); leaves e explicit (measured less accurate: e's
+#: rate contains the rates of x_s, xdot_s and a1, so splitting them off breaks RK4's exact
+#: treatment of that linear combination)
+FAST_GROUPS = ("x_s", "xdot_s", "a0", "a1", "Q0", "Qdot0")
+
+
+class _LegBlocks:
+    """The linear part L: per member and leg a k x k matrix over `groups` (each a 6-wide
+    field of the flat state, one entry per leg), zero elsewhere.  `apply` maps (B, 90) ->
+    (B, 90) with a matrix per member and leg on the grouped fields and a scalar times the
+    identity on the others, written as slices and concatenations (no gather or scatter)."""
+
+    def __init__(self, groups):
+        self.groups = tuple(groups)
+        self.offs = [_OFF[g] for g in self.groups]
+        for g in self.groups:
+            if dict((n, w) for n, w, _ in LAYOUT)[g] != 6:
+                raise ValueError(f"group {g!r} is not a 6-wide per-leg field")
+        covered = set()
+        for o in self.offs:
+            covered |= set(range(o, o + 6))
+        rest = [i for i in range(N_STATES) if i not in covered]
+        runs, lo = [], rest[0]
+        for x, y in zip(rest[:-1], rest[1:], strict=True):
+            if y != x + 1:
+                runs.append((lo, x + 1))
+                lo = y
+        runs.append((lo, rest[-1] + 1))
+        pieces = [("r", lo, hi) for lo, hi in runs] + [
+            ("g", o, o + 6, j) for j, o in enumerate(self.offs)]  # fmt: skip
+        self.pieces = sorted(pieces, key=lambda p: p[1])
+        self.index = np.concatenate([np.arange(o, o + 6) for o in self.offs])  # (6k,)
+
+    def fields(self, Y):
+        return [Y[:, o : o + 6] for o in self.offs]
+
+    def apply(self, terms):
+        """sum over (phi, V) of phi V; phi.m (B, 6, k, k), phi.s a float."""
+        k = len(self.groups)
+        out = [None] * k
+        for phi, V in terms:
+            v = self.fields(V)
+            for i in range(k):
+                acc = None
+                for j in range(k):
+                    term = phi.m[:, :, i, j] * v[j]
+                    acc = term if acc is None else acc + term
+                out[i] = acc if out[i] is None else out[i] + acc
+        parts = []
+        for p in self.pieces:
+            if p[0] == "g":
+                parts.append(out[p[3]])
+            else:
+                lo, hi = p[1], p[2]
+                nz = [(phi.s, V) for phi, V in terms if phi.s != 0.0]
+                parts.append(sum(s_ * V[:, lo:hi] for s_, V in nz) if nz
+                             else jnp.zeros_like(terms[0][1][:, lo:hi]))  # fmt: skip
+        return jnp.concatenate(parts, axis=-1)
+
+
+class _Phi(NamedTuple):
+    """Per member and leg k x k matrices (B, 6, k, k) of one phi-function, and its scalar
+    value on the other components (phi_k(0) = 1/k!)."""
+
+    m: jax.Array
+    s: float
+
+
+def _phi_functions(Lb, h):
+    """[phi_0, phi_1, phi_2, phi_3](h L) for blocks Lb (..., k, k): the top block row of the
+    exponential of the augmented matrix [[hL, I, 0, 0], [0, 0, I, 0], [0, 0, 0, I], 0]."""
+    k = Lb.shape[-1]
+    lead = Lb.shape[:-2]
+    Z = jnp.zeros(lead + (4 * k, 4 * k), Lb.dtype)
+    Z = Z.at[..., 0:k, 0:k].set(h * Lb)
+    eye = jnp.eye(k, dtype=Lb.dtype)
+    for r in range(3):
+        Z = Z.at[..., r * k : (r + 1) * k, (r + 1) * k : (r + 2) * k].set(eye)
+    flat = Z.reshape((-1, 4 * k, 4 * k))
+    E = jax.vmap(jax.scipy.linalg.expm)(flat).reshape(Z.shape)
+    fact = (1.0, 1.0, 0.5, 1.0 / 6.0)
+    return [_Phi(E[..., 0:k, j * k : (j + 1) * k], fact[j]) for j in range(4)]
+
+
+def _tableau(method: str):
+    if method == "rk4":
+        a = [[], [0.5], [0.0, 0.5], [0.0, 0.0, 1.0]]
+        return a, [1 / 6, 1 / 3, 1 / 3, 1 / 6], [0.0, 0.5, 0.5, 1.0]
+    if method == "tsit5":
+        tab = diffrax.Tsit5.tableau
+        a = [[]] + [list(map(float, row)) for row in tab.a_lower]
+        b = list(map(float, tab.b_sol))
+        c = [0.0] + list(map(float, tab.c))
+        n = len(b)  # drop the FSAL stage (weight 0) when only the solution is needed
+        while n > 1 and b[n - 1] == 0.0:
+            n -= 1
+        return a[:n], b[:n], c[:n]
+    raise ValueError(f"unknown method {method!r}")
+
+
+class FixedStepResult(eqx.Module):
+    """What `fixed_step_batch` returns (leading batch axis B on every per-member field).
+
+    `t` (T,): the saved times (every `save_every` steps, t0 included); `state`: the `State`
+    at those times (B, T, ...), or None when `save_state=False`; `l_p`, `l_c`, `pose`,
+    `cmd_pose`, `dp` (B, T, 6) where asked for (`channels`); `metrics` a dict of (B,) running
+    sweep metrics (`metrics=True`, see `running_metrics`); `y_end` the final `State`; `status`
+    0 ok / 2 non-finite / 3 stroke; `t_end` the last good time; `n_steps` the steps taken."""
+
+    t: jax.Array
+    channels: dict
+    state: State | None
+    metrics: dict
+    y_end: State
+    status: jax.Array
+    t_end: jax.Array
+    n_steps: int = eqx.field(static=True)
+
+
+def _member_outputs(p, c, t, y: State):
+    A = rotation_matrix(y.euler)
+    r_s = leg_vectors(p.geometry, y.r_I, A)
+    l_p = jnp.sqrt(jnp.sum(r_s**2, axis=-1))
+    pose_c, rate_c, acc_c = c.trajectory(t)
+    l_c = leg_commands(p, pose_c, rate_c, acc_c)[0]
+    return {"l_p": l_p, "l_c": l_c, "pose": y.pose, "cmd_pose": pose_c, "dp": y.p1 - y.p2}
+
+
+def _stroke_margin_from(p, l_p):
+    act = p.actuator
+    return jnp.min(jnp.minimum(l_p - act.l_0, act.l_0 + act.l_pm - l_p))
+
+
+#: the sweep's built-in metrics (ddts_jax.sweep._spec.BUILTIN_METRICS), accumulated per step.
+METRIC_NAMES = (
+    "max_leg_error", "rms_leg_error", "max_pose_error_x", "max_pose_error_y",
+    "max_pose_error_z", "max_pose_error_theta", "max_pose_error_psi", "max_pose_error_phi",
+    "max_abs_dp", "min_stroke_margin", "max_bending",
+)  # fmt: skip
+
+
+def _metrics_init(B):
+    z = jnp.zeros((B,))
+    return {"max_leg": z, "sum_sq": z, "n_after": z, "pose": jnp.zeros((B, 6)),
+            "dp": z, "margin": jnp.full((B,), jnp.inf), "bend2": z}  # fmt: skip
+
+
+def _metrics_update(acc, t, settle, out, y: State, p, live):
+    after = (t >= settle - 1e-12) & live
+    err = jnp.abs(out["l_p"] - out["l_c"])  # (B, 6)
+    w = after[:, None]
+    act = p.actuator
+    margin = jnp.minimum(out["l_p"] - act.l_0, act.l_0 + act.l_pm - out["l_p"])
+    bend2 = y.q_e[..., 0] ** 2 + y.q_e[..., 1] ** 2
+    return {
+        "max_leg": jnp.maximum(acc["max_leg"], jnp.max(jnp.where(w, err, 0.0), axis=-1)),
+        "sum_sq": acc["sum_sq"] + jnp.sum(jnp.where(w, err, 0.0) ** 2, axis=-1),
+        "n_after": acc["n_after"] + jnp.where(after, 6.0, 0.0),
+        "pose": jnp.maximum(acc["pose"], jnp.where(w, jnp.abs(out["pose"] - out["cmd_pose"]),
+                                                   0.0)),  # fmt: skip
+        "dp": jnp.maximum(acc["dp"], jnp.where(live, jnp.max(jnp.abs(out["dp"]), -1), 0.0)),
+        "margin": jnp.minimum(acc["margin"], jnp.where(live, jnp.min(margin, -1), jnp.inf)),
+        "bend2": jnp.maximum(acc["bend2"], jnp.where(live, jnp.max(bend2, -1), 0.0)),
+    }
+
+
+def _metrics_finish(acc):
+    out = {
+        "max_leg_error": acc["max_leg"],
+        "rms_leg_error": jnp.sqrt(acc["sum_sq"] / jnp.maximum(acc["n_after"], 6.0)),
+    }
+    for j, n in enumerate(METRIC_NAMES[2:8]):
+        out[n] = acc["pose"][:, j]
+    out["max_abs_dp"] = acc["dp"]
+    out["min_stroke_margin"] = acc["margin"]
+    out["max_bending"] = jnp.sqrt(acc["bend2"])
+    return out
+
+
+def fixed_step_batch(
+    params: Params,
+    command: AbstractCommand,
+    t1: float,
+    dt: float,
+    *,
+    method: str = "etdrk4",
+    t0: float = 0.0,
+    y0: State | None = None,
+    batched_command: bool = False,
+    save_every: int | None = 1,
+    channels: tuple[str, ...] = ("l_p",),
+    save_state: bool = False,
+    metrics: bool = False,
+    settle: float = 0.0,
+    linear_groups: tuple[str, ...] = SERVO_GROUPS,
+    checkpoint_steps: bool = True,
+) -> FixedStepResult:
+    """Integrate B facilities from `t0` to `t1` with n = ceil((t1 - t0) / dt) equal steps.
+
+    - `params`: a batch (every numeric leaf with leading axis B), as for `simulate_batch`.
+    - `command`: shared, or batched with `batched_command=True`.
+    - `dt`: the largest step, s: n = ceil((t1 - t0) / dt) equal steps.  Choose it for the
+      accuracy wanted: `step_for_accuracy` or the measured table in
+      benchmarks/matched_accuracy.json.
+    - `method`: ``"etdrk4"`` (default), ``"rk4"`` or ``"tsit5"`` (module docs).
+    - `save_every`: outputs every `save_every` steps (t0 included), None: none.  `channels`:
+      which of ``l_p, l_c, pose, cmd_pose, dp`` to save; `save_state`: also the full State.
+    - `metrics`: accumulate the sweep's built-in metrics at every step end (times >= `settle`
+      for the leg and pose errors), so no time history is needed.
+    - `checkpoint_steps`: rematerialise each step under reverse-mode differentiation (only
+      the (B, 90) state per step is stored).
+
+    Not jitted itself: call it inside `jax.jit` (or `eqx.filter_jit`).
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if not (t1 > t0 and dt > 0):
+        raise ValueError(f"need t1 > t0 and dt > 0, got t0={t0}, t1={t1}, dt={dt}")
+    n = max(1, int(np.ceil((t1 - t0) / dt - 1e-9)))
+    cax = 0 if batched_command else None
+    if y0 is None:
+        y0 = jax.vmap(initial_state, in_axes=(0, cax, None))(params, command, t0)
+    B = y0.p1.shape[0]
+    scale = State.typical_scale().to_flat()
+    h = (float(t1) - float(t0)) / n  # dt, or slightly less so that n steps end at t1
+
+    def member_f(t, yh, p, c):
+        return vector_field(t, State.from_flat(yh * scale), (p, c)).to_flat() / scale
+
+    def f(t, Y):
+        return jax.vmap(member_f, in_axes=(None, 0, 0, cax))(t, Y, params, command)
+
+    def member_out(t, Y):
+        ys = State.from_flat(Y * scale)
+        return jax.vmap(_member_outputs, in_axes=(0, cax, None, 0))(params, command, t, ys), ys
+
+    Y0 = y0.to_flat() / scale
+
+    if method == "etdrk4":
+        ops = _LegBlocks(linear_groups)
+        kk = len(ops.groups)
+        idx = ops.index
+
+        def member_blocks(yh, p, c):
+            # the Jacobian's columns of the grouped components only (6k JVPs, once per solve)
+            def g(u):
+                return member_f(t0, yh.at[idx].set(u), p, c)
+
+            Jc = jax.jacfwd(g)(yh[idx])[idx]  # (6k, 6k), ordered (group, leg)
+            Jc = Jc.reshape(kk, 6, kk, 6)
+            legs = np.arange(6)
+            return jnp.transpose(Jc[:, legs, :, legs], (0, 1, 2))  # (6, k, k)
+
+        Lb = jax.lax.stop_gradient(
+            jax.vmap(member_blocks, in_axes=(0, 0, cax))(jax.lax.stop_gradient(Y0), params,
+                                                        command))  # fmt: skip
+        phis_h = [_Phi(jax.lax.stop_gradient(q.m), q.s) for q in _phi_functions(Lb, h)]
+        phis_2 = [_Phi(jax.lax.stop_gradient(q.m), q.s) for q in _phi_functions(Lb, h / 2)]
+
+        def apply(M, Y):
+            return ops.apply(M if isinstance(M, list) else [(M, Y)])
+
+        L_op = _Phi(Lb, 0.0)
+
+        def N(t, Y):
+            return f(t, Y) - apply(L_op, Y)
+
+        def comb(phis, coeffs):
+            m = sum(c * p.m for c, p in zip(coeffs, phis, strict=True))
+            s = sum(c * p.s for c, p in zip(coeffs, phis, strict=True))
+            return _Phi(m, s)
+
+        E2, P1_2 = phis_2[0], _Phi(0.5 * h * phis_2[1].m, 0.5 * h * phis_2[1].s)
+        E1 = phis_h[0]
+        W_u = comb(phis_h[1:], (h, -3 * h, 4 * h))
+        W_ab = comb(phis_h[1:], (0.0, 2 * h, -4 * h))
+        W_c = comb(phis_h[1:], (0.0, -h, 4 * h))
+
+        def step(t, Y):
+            Nu = N(t, Y)
+            A = apply([(E2, Y), (P1_2, Nu)], None)
+            Na = N(t + h / 2, A)
+            Bs = apply([(E2, Y), (P1_2, Na)], None)
+            Nb = N(t + h / 2, Bs)
+            C = apply([(E2, A), (P1_2, 2.0 * Nb - Nu)], None)
+            Nc = N(t + h, C)
+            return apply([(E1, Y), (W_u, Nu), (W_ab, Na + Nb), (W_c, Nc)], None)
+
+    else:
+        a, b, c = _tableau(method)
+
+        def step(t, Y):
+            ks = []
+            for i in range(len(b)):
+                Z = Y
+                for j, aij in enumerate(a[i]):
+                    if aij != 0.0:
+                        Z = Z + (h * aij) * ks[j]
+                ks.append(f(t + c[i] * h, Z))
+            return Y + h * sum(bi * k for bi, k in zip(b, ks, strict=True) if bi != 0.0)
+
+    save = save_every is not None
+    want_out = save or metrics
+
+    def observe(t, Y):
+        return member_out(t, Y) if want_out else (None, State.from_flat(Y * scale))
+
+    out0, ys0 = observe(t0, Y0)
+    l_p0 = out0["l_p"] if want_out else None
+
+    def margin_of(ys, out):
+        l_p = out["l_p"] if out is not None else jax.vmap(
+            lambda p, y: jnp.sqrt(jnp.sum(leg_vectors(p.geometry, y.r_I,
+                                                      rotation_matrix(y.euler))**2, -1))
+        )(params, ys)  # fmt: skip
+        return jax.vmap(_stroke_margin_from)(params, l_p)
+
+    live0 = jnp.all(jnp.isfinite(Y0), axis=-1) & (margin_of(ys0, out0) > 0.0)
+    stroke0 = ~(margin_of(ys0, out0) > 0.0)
+    del l_p0
+
+    def pick(out, ys):
+        d = {k: out[k] for k in channels} if save else {}
+        if save and save_state:
+            d["state"] = ys
+        return d
+
+    acc0 = _metrics_update(_metrics_init(B), t0, settle, out0, ys0, params, live0) if metrics \
+        else {}  # fmt: skip
+
+    def advance(carry, k, record):
+        Y, live, status, t_end, acc = carry
+        Yn = step(t0 + k * h, Y)
+        tn = t0 + (k + 1) * h
+        if record or metrics:
+            out, ys = member_out(tn, Yn)
+        else:
+            out, ys = None, State.from_flat(Yn * scale)
+        finite = jnp.all(jnp.isfinite(Yn), axis=-1)
+        inside = margin_of(ys, out) > 0.0
+        ok = live & finite & inside
+        newly = live & ~ok
+        status = jnp.where(newly, jnp.where(finite, STATUS_STROKE, STATUS_NONFINITE), status)
+        t_end = jnp.where(ok, tn, t_end)
+        Yn = jnp.where(ok[:, None], Yn, Y)
+        if metrics:
+            acc = _metrics_update(acc, tn, settle, out, ys, params, ok)
+        rec = None
+        if record:
+            rec = jax.tree.map(lambda x: jnp.where(
+                ok.reshape((B,) + (1,) * (x.ndim - 1)), x, jnp.nan), pick(out, ys))  # fmt: skip
+        return (Yn, ok, status, t_end, acc), rec
+
+    status0 = jnp.where(live0, STATUS_OK,
+                        jnp.where(stroke0, STATUS_STROKE, STATUS_NONFINITE))  # fmt: skip
+    carry0 = (Y0, live0, status0.astype(jnp.int32), jnp.full((B,), t0), acc0)
+    inner = save_every if save else 1
+    if n % inner:
+        raise ValueError(f"n = {n} steps is not a multiple of save_every = {inner}")
+
+    def outer_body(carry, kk):
+        if inner > 1:
+            carry, _ = jax.lax.scan(lambda cr, j: (advance(cr, kk * inner + j, False)[0], None),
+                                    carry, jnp.arange(inner - 1))  # fmt: skip
+        return advance(carry, kk * inner + inner - 1, save)
+
+    fn = jax.checkpoint(outer_body) if checkpoint_steps else outer_body
+    carry, recs = jax.lax.scan(fn, carry0, jnp.arange(n // inner))
+    ts = t0 + h * inner * np.arange(n // inner + 1)
+    Y, live, status, t_end, acc = carry
+
+    chans, state = {}, None
+    if save:
+        first = pick(out0, ys0)
+        first = jax.tree.map(lambda x: jnp.where(
+            live0.reshape((B,) + (1,) * (x.ndim - 1)), x, jnp.nan), first)  # fmt: skip
+        full = jax.tree.map(lambda a0, r: jnp.concatenate([a0[None], r], 0), first, recs)
+        full = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), full)  # (B, T, ...)
+        state = full.pop("state", None)
+        chans = full
+    return FixedStepResult(
+        t=jnp.asarray(ts),
+        channels=chans,
+        state=state,
+        metrics=_metrics_finish(acc) if metrics else {},
+        y_end=State.from_flat(Y * scale),
+        status=status,
+        t_end=t_end,
+        n_steps=n,
+    )
+
+
+def step_for_accuracy(accuracy: float, method: str = "etdrk4",
+                      table: dict | None = None) -> float:  # fmt: skip
+    """The largest step of `STEP_TABLE` (measured for the reference facility and the default
+    sine command, 10 s, leg lengths against a tight reference:
+    benchmarks/matched_accuracy.json) whose error is at most `accuracy` (m)."""
+    table = STEP_TABLE if table is None else table
+    rows = sorted(table[method].items())
+    ok = [dt for dt, err in rows if err <= accuracy]
+    if not ok:
+        raise ValueError(f"no measured step of {method!r} reaches {accuracy:g} m "
+                         f"(best {min(e for _, e in rows):g} m)")  # fmt: skip
+    return max(ok)
+
+
+#: method -> {dt (s): worst leg-length error over 10 s (m)}; filled from
+#: benchmarks/matched_accuracy.json (see there for the run).
+STEP_TABLE: dict[str, dict[float, float]] = {}
+
+
+def run_fixed(
+    params: Params, command: AbstractCommand, t1: float, dt: float, **kw
+) -> Callable:  # pragma: no cover - convenience
+    return eqx.filter_jit(lambda p, c: fixed_step_batch(p, c, t1, dt, **kw))(params, command)
