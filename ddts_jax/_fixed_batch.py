@@ -262,6 +262,7 @@ def fixed_step_batch(
     settle: float = 0.0,
     linear_groups: tuple[str, ...] = SERVO_GROUPS,
     checkpoint_steps: bool = True,
+    unroll_stages: bool = False,
 ) -> FixedStepResult:
     """Integrate B facilities from `t0` to `t1` with n = ceil((t1 - t0) / dt) equal steps.
 
@@ -275,6 +276,8 @@ def fixed_step_batch(
       which of ``l_p, l_c, pose, cmd_pose, dp`` to save; `save_state`: also the full State.
     - `metrics`: accumulate the sweep's built-in metrics at every step end (times >= `settle`
       for the leg and pose errors), so no time history is needed.
+    - `unroll_stages`: write the stages of rk4/tsit5 out (one vector field per stage in the
+      compiled code) instead of a loop over stages (one field: a shorter compile).
     - `checkpoint_steps`: rematerialise each step under reverse-mode differentiation (only
       the (B, 90) state per step is stored).
 
@@ -356,16 +359,48 @@ def fixed_step_batch(
 
     else:
         a, b, c = _tableau(method)
+        S = len(b)
+        sub_only = all(all(x == 0.0 for x in row[:-1]) for row in a[1:])
 
-        def step(t, Y):
-            ks = []
-            for i in range(len(b)):
-                Z = Y
-                for j, aij in enumerate(a[i]):
-                    if aij != 0.0:
-                        Z = Z + (h * aij) * ks[j]
-                ks.append(f(t + c[i] * h, Z))
-            return Y + h * sum(bi * k for bi, k in zip(b, ks, strict=True) if bi != 0.0)
+        if unroll_stages:
+
+            def step(t, Y):
+                ks = []
+                for i in range(S):
+                    Z = Y
+                    for j, aij in enumerate(a[i]):
+                        if aij != 0.0:
+                            Z = Z + (h * aij) * ks[j]
+                    ks.append(f(t + c[i] * h, Z))
+                return Y + h * sum(bi * k for bi, k in zip(b, ks, strict=True) if bi != 0.0)
+
+        elif sub_only:  # RK4: stage i uses stage i - 1 only; one field in the loop body
+            a_sub = jnp.asarray([0.0] + [row[-1] for row in a[1:]])
+            b_ = jnp.asarray(b)
+            c_ = jnp.asarray(c)
+
+            def step(t, Y):
+                def stage(i, carry):
+                    acc, k_prev = carry
+                    k = f(t + c_[i] * h, Y + (h * a_sub[i]) * k_prev)
+                    return acc + b_[i] * k, k
+
+                acc, _ = jax.lax.fori_loop(0, S, stage, (jnp.zeros_like(Y), jnp.zeros_like(Y)))
+                return Y + h * acc
+
+        else:  # dense tableau (Tsit5): the stages in a (S, B, 90) buffer, one field in the body
+            A = np.zeros((S, S))
+            for i, row in enumerate(a):
+                A[i, : len(row)] = row
+            A_, b_, c_ = jnp.asarray(A), jnp.asarray(b), jnp.asarray(c)
+
+            def step(t, Y):
+                def stage(i, ks):
+                    Z = Y + h * jnp.tensordot(A_[i], ks, axes=1)
+                    return ks.at[i].set(f(t + c_[i] * h, Z))
+
+                ks = jax.lax.fori_loop(0, S, stage, jnp.zeros((S,) + Y.shape, Y.dtype))
+                return Y + h * jnp.tensordot(b_, ks, axes=1)
 
     save = save_every is not None
     want_out = save or metrics
