@@ -51,12 +51,11 @@ NUMBA_RK4_DT = 3.6e-3
 #: throughput methods: name -> spec (interpreted by the worker)
 TP_METHODS = {
     "diffrax_batch_I_rtol1e-6": {"kind": "batch", "rtol": 1e-6, "ctrl": "I"},
-    "diffrax_batch_PI_rtol1e-6": {"kind": "batch", "rtol": 1e-6, "ctrl": "hairer"},
     "diffrax_batch_I_rtol1e-5": {"kind": "batch", "rtol": 1e-5, "ctrl": "I"},
     "diffrax_batch_PI_rtol1e-5": {"kind": "batch", "rtol": 1e-5, "ctrl": "hairer"},
     "lean_rk4_dt3.6ms": {"kind": "lean", "method": "rk4", "dt": 3.6e-3},
     "lean_tsit5_dt5ms": {"kind": "lean", "method": "tsit5", "dt": 5e-3},
-    "lean_tsit5_dt4ms": {"kind": "lean", "method": "tsit5", "dt": 4e-3},
+    "lean_tsit5_dt5.5ms": {"kind": "lean", "method": "tsit5", "dt": 5.5e-3},
     "lean_rk4_dt3.6ms_metrics": {"kind": "lean", "method": "rk4", "dt": 3.6e-3,
                                  "metrics": True},
 }  # fmt: skip
@@ -198,6 +197,7 @@ def w_accuracy(a: dict) -> None:
     rows = {}
     methods = a["methods"]
     for name, spec in methods.items():
+        jax.clear_caches()  # simulate's inner jit would reuse a trace made under another patch
         t = time.perf_counter()
         try:
             with _controller_patch(spec.get("ctrl")):
@@ -236,6 +236,7 @@ def w_tp(a: dict) -> None:
     f = jnp.asarray(R.perturbation_factors(a["B"])[a["lo"] : a["hi"]])
     compiled, info = {}, {}
     for name, spec in a["methods"].items():
+        jax.clear_caches()  # (see w_accuracy)
         t = time.perf_counter()
         with _controller_patch(spec.get("ctrl")):
             low = jax.jit(_build(spec, d, jax, jnp, T_TP, batch=True)).lower(params, command, f)

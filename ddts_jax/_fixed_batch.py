@@ -217,8 +217,8 @@ def _metrics_update(acc, t, settle, out, y: State, p, live):
     after = (t >= settle - 1e-12) & live
     err = jnp.abs(out["l_p"] - out["l_c"])  # (B, 6)
     w = after[:, None]
-    act = p.actuator
-    margin = jnp.minimum(out["l_p"] - act.l_0, act.l_0 + act.l_pm - out["l_p"])
+    l_0, l_pm = (jnp.reshape(x, (-1, 1)) for x in (p.actuator.l_0, p.actuator.l_pm))
+    margin = jnp.minimum(out["l_p"] - l_0, l_0 + l_pm - out["l_p"])
     bend2 = y.q_e[..., 0] ** 2 + y.q_e[..., 1] ** 2
     return {
         "max_leg": jnp.maximum(acc["max_leg"], jnp.max(jnp.where(w, err, 0.0), axis=-1)),

@@ -1,0 +1,119 @@
+"""`fixed_step_batch` (the lean fixed-step batch loop, ddts_jax._fixed_batch) against
+`jax.vmap(simulate)` at a tight tolerance: the same trajectories to the fixed step's own
+accuracy, failures isolated to their member, metrics on the fly equal to those of the saved
+history, and the gradient against central differences.  Short horizons."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ddts_jax
+from ddts_jax._fixed_batch import METRIC_NAMES, fixed_step_batch
+from ddts_jax._simulate import STATUS_NONFINITE, STATUS_OK, STATUS_STROKE
+
+T = 0.2
+DT = 2e-3  # 100 steps; rk4 at 2 ms is well inside its stability limit (~4.6 ms)
+
+
+@pytest.fixture(scope="module")
+def batch(params):
+    betas = jnp.asarray([6.0e8, 6.9e8, 7.8e8])
+    return jax.vmap(lambda b: ddts_jax.set_value(params, "hydraulics.beta_e", b))(betas)
+
+
+@pytest.fixture(scope="module")
+def reference(batch, command):
+    """jax.vmap(simulate) at rtol 1e-10, output every 2 ms."""
+    run = jax.jit(jax.vmap(lambda p: ddts_jax.simulate(p, command, T, rate=1 / DT, rtol=1e-10,
+                                                       throw=False)))  # fmt: skip
+    return run(batch)
+
+
+@pytest.mark.parametrize("method", ["rk4", "tsit5"])
+def test_matches_vmap_simulate(batch, command, reference, method):
+    res = jax.jit(lambda p: fixed_step_batch(p, command, T, DT, method=method,
+                                             channels=("l_p", "l_c", "pose"),
+                                             save_state=True))(batch)  # fmt: skip
+    assert np.all(np.asarray(res.status) == STATUS_OK)
+    np.testing.assert_allclose(np.asarray(res.t), np.asarray(reference.t[0]), atol=1e-12)
+    err = np.max(np.abs(np.asarray(res.channels["l_p"]) - np.asarray(reference.l_p)))
+    # the start-up transient sets the error: 1.0e-7 m for rk4 at 2 ms (9.4e-7 m at 3.6 ms
+    # over 10 s, as the Numba RK4 baseline), 5.6e-8 m for tsit5
+    assert err < {"rk4": 2e-7, "tsit5": 1e-7}[method], err
+    np.testing.assert_allclose(np.asarray(res.channels["l_c"]), np.asarray(reference.l_c),
+                               atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(np.asarray(res.state.p1), np.asarray(reference.state.p1),
+                               rtol=0, atol=1e3)  # Pa (of ~4e5; the start-up transient)
+
+
+def test_stage_loop_equals_unrolled(batch, command):
+    run = lambda unroll: jax.jit(lambda p: fixed_step_batch(  # noqa: E731
+        p, command, 0.05, DT, method="tsit5", unroll_stages=unroll))(batch)
+    a, b = run(False), run(True)
+    np.testing.assert_allclose(np.asarray(a.channels["l_p"]), np.asarray(b.channels["l_p"]),
+                               rtol=0, atol=1e-13)  # fmt: skip
+
+
+def test_metrics_on_the_fly(batch, command):
+    res = jax.jit(lambda p: fixed_step_batch(p, command, T, DT, method="rk4", metrics=True,
+                                             settle=0.05, save_state=True,
+                                             channels=("l_p", "l_c", "pose", "cmd_pose",
+                                                       "dp")))(batch)  # fmt: skip
+    t = np.asarray(res.t)
+    ch = {k: np.asarray(v) for k, v in res.channels.items()}
+    after = t >= 0.05 - 1e-12
+    err = np.abs(ch["l_p"] - ch["l_c"])[:, after]
+    m = {k: np.asarray(v) for k, v in res.metrics.items()}
+    assert set(m) == set(METRIC_NAMES)
+    np.testing.assert_allclose(m["max_leg_error"], err.max(axis=(1, 2)), rtol=1e-12)
+    np.testing.assert_allclose(m["rms_leg_error"], np.sqrt((err**2).mean(axis=(1, 2))),
+                               rtol=1e-12)  # fmt: skip
+    pe = np.abs(ch["pose"] - ch["cmd_pose"])[:, after].max(axis=1)
+    np.testing.assert_allclose(m["max_pose_error_x"], pe[:, 0], rtol=1e-12)
+    np.testing.assert_allclose(m["max_abs_dp"], np.abs(ch["dp"]).max(axis=(1, 2)), rtol=1e-12)
+
+
+def test_failures_isolated(params, command):
+    T3 = 0.3  # as tests/test_batch.py: the longest leg crosses the short stroke at ~0.13 s
+    sol = ddts_jax.simulate(params, command, T3, throw=False)
+    lpm_short = float(np.nanmax(np.asarray(sol.l_p))) - float(params.actuator.l_0) - 0.005
+    lpm = float(params.actuator.l_pm)
+    ps = jax.vmap(lambda lp: ddts_jax.set_value(params, "actuator.l_pm", lp))(
+        jnp.asarray([lpm, lpm_short, lpm]))
+    y0 = jax.vmap(ddts_jax.initial_state, in_axes=(0, None))(ps, command)
+    y0 = eqx.tree_at(lambda s: s.p1, y0, y0.p1.at[2, 0].set(jnp.nan))
+    res = jax.jit(lambda p, y: fixed_step_batch(p, command, T3, DT, method="rk4", y0=y))(ps, y0)
+    status = np.asarray(res.status)
+    assert list(status) == [STATUS_OK, STATUS_STROKE, STATUS_NONFINITE]
+    t_end = np.asarray(res.t_end)
+    assert t_end[0] == pytest.approx(T3) and 0.05 < t_end[1] < T3 and t_end[2] == 0.0
+    # member 0 is unaffected by its failing neighbours (elementwise across members)
+    alone = jax.jit(lambda p: fixed_step_batch(p, command, T3, DT, method="rk4"))(
+        jax.tree.map(lambda x: x[:1], ps))
+    np.testing.assert_allclose(np.asarray(res.channels["l_p"][0]),
+                               np.asarray(alone.channels["l_p"][0]), rtol=0, atol=1e-12)
+    lp1 = np.asarray(res.channels["l_p"][1])
+    assert np.all(np.isnan(lp1[np.asarray(res.t) > t_end[1]]))
+
+
+def test_gradient_matches_finite_differences(params, command):
+    key = "hydraulics.beta_e"
+    v0 = float(ddts_jax.get_value(params, key))
+
+    def loss(v):
+        p = jax.tree.map(lambda x: x[None] if eqx.is_array(x) else x,
+                         ddts_jax.set_value(params, key, v))  # fmt: skip
+        r = fixed_step_batch(p, command, 0.1, DT, method="rk4", channels=("l_p", "l_c"))
+        return jnp.mean((r.channels["l_p"] - r.channels["l_c"]) ** 2)
+
+    g = float(jax.jit(jax.grad(loss))(v0))
+    h = 1e-4 * v0
+    f = jax.jit(loss)
+    fd = (float(f(v0 + h)) - float(f(v0 - h))) / (2 * h)
+    assert g == pytest.approx(fd, rel=1e-4)
+    gf = float(jax.jit(jax.jacfwd(loss))(v0))
+    assert gf == pytest.approx(g, rel=1e-8)
