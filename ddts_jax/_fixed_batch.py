@@ -509,7 +509,10 @@ def step_for_accuracy(accuracy: float, method: str = "etdrk4",
 
 #: method -> {dt (s): worst leg-length error over 10 s (m)}; filled from
 #: benchmarks/matched_accuracy.json (see there for the run).
-STEP_TABLE: dict[str, dict[float, float]] = {}
+STEP_TABLE: dict[str, dict[float, float]] = {
+    'rk4': {0.0036: 9.4e-07, 0.004: 1.51e-06, 0.0045: float("inf")},  # 4.5 ms: unstable
+    'tsit5': {0.004: 1.14e-07, 0.005: 5.22e-07, 0.0055: 9.61e-07},
+}
 
 
 def run_fixed(
