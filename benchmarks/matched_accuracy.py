@@ -51,10 +51,8 @@ NUMBA_RK4_DT = 3.6e-3
 #: throughput methods: name -> spec (interpreted by the worker)
 TP_METHODS = {
     "diffrax_batch_I_rtol1e-6": {"kind": "batch", "rtol": 1e-6, "ctrl": "I"},
-    "diffrax_batch_I_rtol1e-5": {"kind": "batch", "rtol": 1e-5, "ctrl": "I"},
     "diffrax_batch_PI_rtol1e-5": {"kind": "batch", "rtol": 1e-5, "ctrl": "hairer"},
     "lean_rk4_dt3.6ms": {"kind": "lean", "method": "rk4", "dt": 3.6e-3},
-    "lean_tsit5_dt5ms": {"kind": "lean", "method": "tsit5", "dt": 5e-3},
     "lean_tsit5_dt5.5ms": {"kind": "lean", "method": "tsit5", "dt": 5.5e-3},
     "lean_rk4_dt3.6ms_metrics": {"kind": "lean", "method": "rk4", "dt": 3.6e-3,
                                  "metrics": True},
@@ -91,9 +89,6 @@ XLA_SETS = {
     "no_multi_output_fusion": BASE_FLAGS + " --xla_cpu_use_multi_output_fusion=false",
     "small_while_loop_1e9": BASE_FLAGS + " --xla_backend_extra_options="
     "xla_cpu_small_while_loop_byte_threshold=1000000000",
-    "fast_math": BASE_FLAGS + " --xla_cpu_enable_fast_math=true",
-    "concurrency_scheduler_off": BASE_FLAGS
-    + " --xla_cpu_enable_concurrency_optimized_scheduler=false",
 }
 
 

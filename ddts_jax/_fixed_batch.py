@@ -268,7 +268,8 @@ def fixed_step_batch(
 
     - `params`: a batch (every numeric leaf with leading axis B), as for `simulate_batch`.
     - `command`: shared, or batched with `batched_command=True`.
-    - `dt`: the largest step, s: n = ceil((t1 - t0) / dt) equal steps.  Choose it for the
+    - `dt`: the largest step, s: n = ceil((t1 - t0) / dt) equal steps, rounded up to a
+      multiple of `save_every`.  Choose it for the
       accuracy wanted: `step_for_accuracy` or the measured table in
       benchmarks/matched_accuracy.json.
     - `method`: ``"etdrk4"`` (default), ``"rk4"`` or ``"tsit5"`` (module docs).
@@ -288,6 +289,8 @@ def fixed_step_batch(
     if not (t1 > t0 and dt > 0):
         raise ValueError(f"need t1 > t0 and dt > 0, got t0={t0}, t1={t1}, dt={dt}")
     n = max(1, int(np.ceil((t1 - t0) / dt - 1e-9)))
+    if save_every is not None:  # a whole number of output intervals: n up to a multiple
+        n = -(-n // int(save_every)) * int(save_every)
     cax = 0 if batched_command else None
     if y0 is None:
         y0 = jax.vmap(initial_state, in_axes=(0, cax, None))(params, command, t0)
@@ -458,8 +461,6 @@ def fixed_step_batch(
                         jnp.where(stroke0, STATUS_STROKE, STATUS_NONFINITE))  # fmt: skip
     carry0 = (Y0, live0, status0.astype(jnp.int32), jnp.full((B,), t0), acc0)
     inner = save_every if save else 1
-    if n % inner:
-        raise ValueError(f"n = {n} steps is not a multiple of save_every = {inner}")
 
     def outer_body(carry, kk):
         if inner > 1:
