@@ -188,7 +188,7 @@ def test_resume_after_interruption_gives_the_identical_file(tmp_path, base, para
     # a process killed while writing chunk 1 leaves a temporary file behind
     (parts / ".chunk_000001.parquet.abc.tmp").write_bytes(b"PAR1 truncated")
     # a different definition against these parts is refused, and writes nothing
-    with pytest.raises(SweepError, match="different sweep definition"):
+    with pytest.raises(SweepError, match=r"different sweep \(.*seed 7 -> 8"):
         run_sweep(make_spec(params, command, n=10, seed=8), out, progress=False)
 
     computed = []
@@ -202,7 +202,7 @@ def test_resume_after_interruption_gives_the_identical_file(tmp_path, base, para
     again = []  # a finished sweep is recognised: nothing recomputed
     assert run_sweep(spec, out, progress=False, on_chunk=again.append).equals(table)
     assert again == []
-    with pytest.raises(SweepError, match="holds a different sweep"):
+    with pytest.raises(SweepError, match=r"holds a different sweep \(n 10 -> 11\)"):
         run_sweep(make_spec(params, command, n=11), out, progress=False)
     assert out.read_bytes() == ref.read_bytes()
 

@@ -136,5 +136,39 @@ def test_resume_after_kill_9_gives_the_identical_file(tmp_path, capsys):
     assert 1 <= done_before < 12
     capsys.readouterr()
     assert main(argv + ["--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert f"resuming: {done_before} of 12 chunks already done in {parts}" in err, err
     assert out.read_bytes() == ref.read_bytes()
     assert not parts.exists()
+    assert main(argv + ["--out", str(out)]) == 0  # finished: said so, nothing recomputed
+    assert "already holds this sweep: nothing to compute" in capsys.readouterr().err
+
+
+def test_ctrl_c_says_what_is_kept_and_how_to_resume(tmp_path):
+    """SIGINT (Ctrl-C) to a running `ddts sweep`: exit 130 and one line saying how many
+    chunks are kept and that the same command resumes."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out.parquet"
+    parts = tmp_path / "out.parquet.parts"
+    argv = BASE + VARY + ["--n", "48", "--out", str(out)]
+    proc = subprocess.Popen([sys.executable, "-m", "ddts_jax", *argv],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not (parts.exists() and any(parts.glob("chunk_*.parquet"))):
+            assert proc.poll() is None, "the sweep ended before it could be interrupted"
+            assert time.monotonic() < deadline, "no chunk written within 300 s"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    kept = len(list(parts.glob("chunk_*.parquet")))
+    line = err.strip().splitlines()[-1]
+    assert line == (f"ddts: sweep: interrupted; {kept} of 12 chunks are kept in {parts}; "
+                    "rerun the same command to resume"), line

@@ -31,7 +31,7 @@ DEFAULTS = {"iterations": 10, "method": "frf", "knot_spacing": 0.01, "rate": 100
             "settle": 0.0, "stroke_margin": 0.0, "max_leg_velocity": 0.5,
             "max_pressure_deviation": 10.0, "max_command_acceleration": 10.0}  # fmt: skip
 
-EPILOG = f"""\
+EPILOG = """\
 The target is a pose history, a CSV file with the columns t, x_I, y_I, z_I, theta, psi,
 phi (SI units, radians; t from 0, strictly increasing, any rate; the format of a 'table'
 command).  The drive is a pose history in the same format on a uniform knot grid
@@ -103,7 +103,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="optimise over 8 facilities with beta_e, K_c, F_f +-5 %% (frf only)")
     p.add_argument("--stroke-margin", metavar="M", type=non_negative_float("m"),
                    default=DEFAULTS["stroke_margin"],
-                   help=f"clearance kept to both stroke ends, m (default {DEFAULTS['stroke_margin']:g})")
+                   help="clearance kept to both stroke ends, m "
+                        f"(default {DEFAULTS['stroke_margin']:g})")
     p.add_argument("--max-leg-velocity", metavar="M/S", type=positive_float("m/s"),
                    default=DEFAULTS["max_leg_velocity"],
                    help=f"largest |ldot_p|, m/s (default {DEFAULTS['max_leg_velocity']:g})")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from ._common import (
@@ -14,11 +15,13 @@ from ._common import (
     check_keys,
     check_outputs,
     check_params_command,
+    fail,
     figure_writer,
     load_params_command,
     non_negative_float,
     positive_float,
     positive_int,
+    say,
     write_outputs,
 )
 
@@ -133,6 +136,7 @@ def _run(args: argparse.Namespace) -> int:
     check_params_command(args)
     from ..sweep._run import run_sweep, summary
     from ..sweep._spec import SweepSpec
+    from ..sweep._store import PartStore
 
     params, command = load_params_command(args)
     spec = SweepSpec(
@@ -144,10 +148,21 @@ def _run(args: argparse.Namespace) -> int:
     )  # fmt: skip
     print(f"ddts sweep: {spec.n_samples} samples in {spec.n_chunks} chunks of {spec.chunk}, "
           f"t1 = {spec.t1:g} s, engine {args.engine} ({args.workers} worker(s))", flush=True)
-    table = run_sweep(
-        spec, args.out, histories=args.histories, engine=args.engine, workers=args.workers,
-        scheduler=args.scheduler, progress=not args.no_progress,
-    )  # fmt: skip
+    store = PartStore(spec, args.out, args.histories)
+    store.check()  # a different sweep in --out is refused here, naming what differs
+    if store.finished:
+        say(f"{args.out} already holds this sweep: nothing to compute")
+    elif store.done():
+        say(f"resuming: {store.done()} of {spec.n_chunks} chunks already done in {store.dir}")
+    try:
+        table = run_sweep(
+            spec, args.out, histories=args.histories, engine=args.engine, workers=args.workers,
+            scheduler=args.scheduler, progress=not args.no_progress and sys.stderr.isatty(),
+        )  # fmt: skip
+    except KeyboardInterrupt:
+        fail(f"sweep: interrupted; {store.done()} of {spec.n_chunks} chunks are kept in "
+             f"{store.dir}; rerun the same command to resume")  # fmt: skip
+        return 130
     print(summary(table, spec))
     print(f"ddts: wrote {args.out}")
     if args.histories is not None:

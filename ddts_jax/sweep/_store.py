@@ -50,13 +50,43 @@ def _with_meta(table: pa.Table, spec: SweepSpec) -> pa.Table:
     return table.replace_schema_metadata({META_KEY: json.dumps(meta, sort_keys=True)})
 
 
-def file_hash(path: Path) -> str | None:
-    """The definition hash stored in a sweep result file (None if it is not one)."""
+def _file_meta(path: Path) -> dict | None:
     try:
         meta = pq.read_schema(path).metadata or {}
-        return json.loads(meta[META_KEY])["hash"]
+        return json.loads(meta[META_KEY])
     except (KeyError, ValueError, OSError, pa.ArrowException):
         return None
+
+
+def file_hash(path: Path) -> str | None:
+    """The definition hash stored in a sweep result file (None if it is not one)."""
+    meta = _file_meta(path)
+    return None if meta is None else meta.get("hash")
+
+
+def definition_differences(stored: dict | None, current: dict, most: int = 4) -> str:
+    """The settings in which two sweep definitions differ, e.g.
+    "t1 2.0 -> 3.0; vary.hydraulics.beta_e 'uniform:4e8:9e8' -> 'uniform:5e8:9e8'"."""
+
+    def flat(d: dict, prefix: str = "") -> dict:
+        out = {}
+        for k, v in d.items():
+            if isinstance(v, dict):
+                out.update(flat(v, f"{prefix}{k}."))
+            else:
+                out[f"{prefix}{k}"] = v
+        return out
+
+    if not isinstance(stored, dict):
+        return "its settings are not recorded"
+    a = flat(json.loads(json.dumps(stored, default=repr)))
+    b = flat(json.loads(json.dumps(current, default=repr)))
+    keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+    if not keys:
+        return "the same settings, another ddts_jax version"
+    shown = [f"{k} {a.get(k, '(none)')!r} -> {b.get(k, '(none)')!r}" for k in keys[:most]]
+    more = f"; and {len(keys) - most} more" if len(keys) > most else ""
+    return "; ".join(shown) + more
 
 
 class PartStore:
@@ -70,24 +100,26 @@ class PartStore:
     def check(self) -> None:
         """Refuse an output (or parts folder) that belongs to a different sweep."""
         if self.out.exists() and not self.dir.exists():
-            got = file_hash(self.out)
-            if got is None:
+            meta = _file_meta(self.out)
+            if meta is None:
                 raise SweepError(f"{self.out}: exists and is not a ddts sweep result; "
-                                 "remove it or choose another --out")  # fmt: skip
-            if got != self.hash:
-                raise SweepError(f"{self.out}: holds a different sweep (definition {got}, this "
-                                 f"one {self.hash}); remove it or choose another --out")  # fmt: skip
+                                 "remove it or choose another output file")  # fmt: skip
+            if meta.get("hash") != self.hash:
+                diff = definition_differences(meta.get("definition"), self.spec.definition())
+                raise SweepError(f"{self.out}: holds a different sweep ({diff}); remove it or "
+                                 "choose another output file")  # fmt: skip
         if self.dir.exists():
             manifest = self.dir / "manifest.json"
             try:
-                got = json.loads(manifest.read_text())["hash"]
-            except (OSError, ValueError, KeyError):
+                stored = json.loads(manifest.read_text())
+                got = stored["hash"]
+            except (OSError, ValueError, KeyError, TypeError):
                 raise SweepError(f"{self.dir}: not a ddts sweep parts folder (no readable "
                                  "manifest.json); remove it") from None  # fmt: skip
             if got != self.hash:
-                raise SweepError(f"{self.dir}: partial results of a different sweep definition "
-                                 f"({got}, this one {self.hash}); rerun that sweep to finish "
-                                 "it, or remove the folder")  # fmt: skip
+                diff = definition_differences(stored.get("definition"), self.spec.definition())
+                raise SweepError(f"{self.dir}: partial results of a different sweep ({diff}); "
+                                 "rerun that sweep to finish it, or remove the folder")  # fmt: skip
 
     @property
     def finished(self) -> bool:
@@ -106,6 +138,10 @@ class PartStore:
 
     def part(self, index: int, suffix: str = ".parquet") -> Path:
         return self.dir / f"chunk_{index:06d}{suffix}"
+
+    def done(self) -> int:
+        """Chunks already stored in the parts folder."""
+        return self.spec.n_chunks - len(self.pending()) if self.dir.exists() else 0
 
     def pending(self) -> list[int]:
         return [i for i in range(self.spec.n_chunks) if not self.part(i).exists()]
