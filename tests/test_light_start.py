@@ -6,6 +6,7 @@ CLI; `ddts params` lists and writes the files; misspelt keys get a suggestion.""
 from __future__ import annotations
 
 import ast
+import os
 import subprocess
 import sys
 import tomllib
@@ -21,8 +22,9 @@ EMBEDDED = PACKAGE / "data" / "ddts_reference.toml"
 
 
 def _python(code: str) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=300)  # fmt: skip
+                          timeout=300, env=env)  # fmt: skip
 
 
 def _no_jax_after(argv: list[str], rc: int) -> str:

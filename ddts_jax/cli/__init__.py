@@ -82,9 +82,10 @@ def enable_float64() -> None:
     it once, before any verb runs: through the environment when JAX is not imported yet (it
     reads JAX_ENABLE_X64 on import, so `--help` and input errors still need no JAX), and
     through `jax.config` when it is (`main` called from Python)."""
-    os.environ["JAX_ENABLE_X64"] = "1"
     if "jax" in sys.modules:
         sys.modules["jax"].config.update("jax_enable_x64", True)
+    else:
+        os.environ["JAX_ENABLE_X64"] = "1"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
