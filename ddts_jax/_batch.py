@@ -25,29 +25,30 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from . import _segments
+from ._cache import enable_compilation_cache
 from ._commands import AbstractCommand
-from ._equilibrium import initial_state
+from ._fast_field import from_scaled, state_scale, to_scaled
+from ._options import UNSET, SolverOptions, resolve_options
 from ._params import Params
 from ._simulate import (
-    DEFAULT_MAX_STEPS,
     STATS_KEYS,
-    STATUS_NONFINITE,
-    STATUS_OK,
-    STATUS_SOLVER,
-    STATUS_STROKE,
     Solution,
-    _outputs,
+    _start,
     _solution,
-    default_solver,
-    sample_times,
+    _traced,
+    channels,
+    check_grid,
     stroke_margin,
 )
 from ._state import N_STATES, State
+from ._status import Status, from_diffrax
 from ._vector_field import vector_field
 
-#: members per shared solve (`simulate_batch(chunk=...)`)
-DEFAULT_CHUNK = 64
+#: members per shared solve (`SolverOptions.chunk`)
+DEFAULT_CHUNK = SolverOptions().chunk
 
 
 def _batch_size(params: Params) -> int:
@@ -89,55 +90,10 @@ def _split(tree, B: int, n: int, c: int):
     return jax.tree.map(one, tree)
 
 
-@eqx.filter_jit
-def _solve_batch(
-    params: Params,
-    command: AbstractCommand,
-    batched_command: bool,
-    y0: State,
-    ts,
-    solver: diffrax.AbstractSolver,
-    rtol: float,
-    atol: float,
-    max_steps: int | None,
-    adjoint: diffrax.AbstractAdjoint,
-    progress: bool,
-    dt0: float | None,
-    chunk: int | None,
-) -> Solution:
-    B = y0.p1.shape[0]
-    n, c = _chunk_plan(B, chunk)
-    solve = lambda p, cmd, y: _solve_one_batch(  # noqa: E731
-        p, cmd, batched_command, y, ts, solver, rtol, atol, max_steps, adjoint, progress, dt0)
-    if n == 1:
-        return solve(params, command, y0)
-    # Chunks one after another (lax.map): each chunk's arrays stay in cache, and a stiff or
-    # failing member shares its small steps with its chunk only.
-    ps, ys = _split(params, B, n, c), _split(y0, B, n, c)
-    if batched_command:
-        cs = _split(command, B, n, c)
-        out = jax.lax.map(lambda a: solve(*a), (ps, cs, ys))
-    else:
-        out = jax.lax.map(lambda a: solve(a[0], command, a[1]), (ps, ys))
-    return jax.tree.map(lambda x: x.reshape((n * c,) + x.shape[2:])[:B], out)
-
-
-def _solve_one_batch(
-    params: Params,
-    command: AbstractCommand,
-    batched_command: bool,
-    y0: State,
-    ts,
-    solver: diffrax.AbstractSolver,
-    rtol: float,
-    atol: float,
-    max_steps: int | None,
-    adjoint: diffrax.AbstractAdjoint,
-    progress: bool,
-    dt0: float | None,
-) -> Solution:
-    scale = State.typical_scale().to_flat()
-    cax = 0 if batched_command else None
+def _one_batch(params, command, cax, Y0, t_start, rel: tuple, options: SolverOptions):
+    """One shared solve of a (c, 91) batch over `t_start + rel`: per-member results."""
+    rel_np = np.asarray(rel)
+    scale = state_scale()
 
     def member_field(t, yh, p, c):
         y = State.from_flat(yh[:N_STATES] * scale)
@@ -146,57 +102,135 @@ def _solve_one_batch(
         dy = jnp.where(alive, dy, 0.0)  # frozen: no motion, no error contribution
         return jnp.concatenate([dy, jnp.where(alive, 0.0, 1.0)[None]])  # + dead time
 
-    def field(t, Y, args):
-        ps, c = args
-        return jax.vmap(member_field, in_axes=(None, 0, 0, cax))(t, Y, ps, c)
+    def field(tau, Y, args):
+        ps, c, ts0 = args
+        return jax.vmap(member_field, in_axes=(None, 0, 0, cax))(ts0 + tau, Y, ps, c)
 
-    B = y0.p1.shape[0]
-    Y0 = jnp.concatenate([y0.to_flat() / scale, jnp.zeros((B, 1))], axis=-1)
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(field),
-        solver,
-        ts[0],
-        ts[-1],
-        dt0,
-        Y0,
-        args=(params, command),
-        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol, norm=_worst_member_rms),
-        adjoint=adjoint,
-        max_steps=max_steps,
-        throw=False,
-        progress_meter=diffrax.TqdmProgressMeter() if progress else diffrax.NoProgressMeter(),
-    )
-    t_reached = sol.ts[1][-1]  # the requested t1, or where the step budget ran out
+    sol = options.solve(diffrax.ODETerm(field), rel_np, Y0, (params, command, t_start),
+                        norm=_worst_member_rms)  # fmt: skip
+    tau_reached = sol.ts[1][-1]  # the segment's end, or where the step budget ran out
     Y_end = sol.ys[1][-1]
     dead_time = Y_end[:, N_STATES]
     failed = dead_time > 0.0
-    dead_at_start = field(ts[0], Y0, (params, command))[:, N_STATES] > 0.0
-    t_end = jnp.where(failed, jnp.clip(t_reached - dead_time, ts[0], t_reached), t_reached)
-    t_end = jnp.where(dead_at_start, ts[0], t_end)
-    y_end = State.from_flat(Y_end[:, :N_STATES] * scale)
-    outside = jax.vmap(stroke_margin, in_axes=(0, 0))(params, y_end) <= 0.0
-    solver_ok = sol.result == diffrax.RESULTS.successful
-    status = jnp.where(
-        failed,
-        jnp.where(outside, STATUS_STROKE, STATUS_NONFINITE),
-        jnp.where(solver_ok, STATUS_OK, STATUS_SOLVER),
-    )
-    valid = ts[None, :] <= t_end[:, None]  # (B, T)
-    ys_flat = jnp.swapaxes(sol.ys[0][:, :, :N_STATES], 0, 1)  # (B, T, 90)
-    ys = State.from_flat(jnp.where(valid[..., None], ys_flat, jnp.nan) * scale)
-
-    def outputs(p, c, y):
-        return jax.vmap(lambda t, yt: _outputs(p, c, t, yt))(ts, y)
-
-    result = jax.vmap(
-        lambda f: diffrax.RESULTS.where(f, diffrax.RESULTS.event_occurred, sol.result)
-    )(failed)
-    return _solution(
-        jnp.broadcast_to(ts, (B,) + ts.shape), ys,
-        jax.vmap(outputs, in_axes=(0, cax, 0))(params, command, ys), valid, status, t_end,
-        result, {k: jnp.broadcast_to(sol.stats[k], (B,)) for k in STATS_KEYS},
+    # relative failure time (negative: failed in an earlier segment)
+    tau_death = jnp.where(failed, tau_reached - dead_time, tau_reached)
+    valid = rel_np[None, :] <= tau_death[:, None]  # (c, K+1)
+    yh = jnp.where(valid[..., None], jnp.swapaxes(sol.ys[0][:, :, :N_STATES], 0, 1), jnp.nan)
+    yh = yh.at[:, 0].set(Y0[:, :N_STATES])
+    y_end = from_scaled(Y_end[:, :N_STATES])
+    outside = ~(jax.vmap(stroke_margin)(params, y_end) > 0.0)
+    status = jnp.where(failed, jnp.where(outside, Status.STROKE, Status.NONFINITE),
+                       from_diffrax(sol.result)).astype(jnp.int32)  # fmt: skip
+    t = t_start + rel_np
+    outputs = jax.vmap(lambda p, c, y, v: channels(p, c, t, y, v), in_axes=(0, cax, 0, 0))(
+        params, command, from_scaled(yh), valid)
+    c = Y0.shape[0]
+    return dict(
+        yh=yh, valid=valid, status=status, Y_end=Y_end, outputs=outputs,
+        tau_reached=jnp.broadcast_to(tau_reached, (c,)), tau_death=tau_death,
+        stats={k: jnp.broadcast_to(sol.stats[k], (c,)) for k in STATS_KEYS},
     )  # fmt: skip
+
+
+def _batch_segment(params, command, batched_command: bool, Y0, t_start, rel: tuple,
+                   options: SolverOptions):  # fmt: skip
+    """`_one_batch` over the whole batch, in chunks of `options.chunk` one after another
+    (lax.map): each chunk's arrays stay in cache, and a stiff or failing member shares its
+    small steps with its chunk only."""
+    cax = 0 if batched_command else None
+    B = Y0.shape[0]
+    n, c = _chunk_plan(B, options.chunk)
+    if n == 1:
+        return _one_batch(params, command, cax, Y0, t_start, rel, options)
+    ps, Ys = _split(params, B, n, c), _split(Y0, B, n, c)
+    if batched_command:
+        cs = _split(command, B, n, c)
+        out = jax.lax.map(lambda a: _one_batch(a[0], a[1], 0, a[2], t_start, rel, options),
+                          (ps, cs, Ys))  # fmt: skip
+    else:
+        out = jax.lax.map(lambda a: _one_batch(a[0], command, None, a[1], t_start, rel, options),
+                          (ps, Ys))  # fmt: skip
+    return jax.tree.map(lambda x: x.reshape((n * c,) + x.shape[2:])[:B], out)
+
+
+def _batch_start(params, command, batched_command, y0, t0):
+    cax = 0 if batched_command else None
+    y0, status0 = jax.vmap(lambda p, c, y: _start(p, c, y, t0),
+                           in_axes=(0, cax, None if y0 is None else 0))(params, command, y0)  # fmt: skip
+    B = status0.shape[0]
+    return jnp.concatenate([to_scaled(y0), jnp.zeros((B, 1))], axis=-1), status0
+
+
+def _finish(seg, status0, t0, t_start, t1):
+    """Per-member status and end time after the last segment."""
+    status = jnp.where(status0 != Status.OK, status0, seg["status"])
+    t_end = jnp.where(
+        status0 != Status.OK, t0,
+        jnp.where(status == Status.OK, t1,
+                  t_start + jnp.clip(seg["tau_death"], t0 - t_start, seg["tau_reached"])),
+    )  # fmt: skip
+    return status, t_end
+
+
+@eqx.filter_jit
+def _batch_whole(params, command, batched_command: bool, y0, t0: float, rel: tuple, options, ts):
+    """Initial states and the whole shared solve: the one compiled computation."""
+    Y0, status0 = _batch_start(params, command, batched_command, y0, t0)
+    seg = _batch_segment(params, command, batched_command, Y0, t0, rel, options)
+    status, t_end = _finish(seg, status0, t0, t0, ts[-1])
+    B = Y0.shape[0]
+    return _solution(jnp.broadcast_to(ts, (B,) + ts.shape), from_scaled(seg["yh"]),
+                     seg["outputs"], seg["valid"], status, t_end, seg["stats"])  # fmt: skip
+
+
+_batch_start_jit = eqx.filter_jit(_batch_start)
+_batch_segment_jit = eqx.filter_jit(_batch_segment)
+
+
+def _batch_segments(params, command, batched_command, y0, ts, rate, options) -> Solution:
+    """`simulate_batch` with a progress bar (segments, as `simulate`)."""
+    t0, t1 = float(ts[0]), float(ts[-1])
+    Y, status0 = _batch_start_jit(params, command, batched_command, y0, t0)
+    status0 = np.asarray(status0)
+    pieces, stats = [], None
+    solver_failed = False
+    bar = _segments.Bar(t0, t1, "ddts simulate_batch")
+    try:
+        for k, (a, b) in enumerate(_segments.plan(ts, _segments.n_segments(t0, t1))):
+            rel = _segments.relative_grid(ts, a, b, rate)
+            seg = jax.device_get(_batch_segment_jit(params, command, batched_command, Y,
+                                                    jnp.asarray(ts[a]), rel, options))  # fmt: skip
+            stats = seg["stats"] if stats is None else {
+                key: stats[key] + seg["stats"][key] for key in STATS_KEYS}  # fmt: skip
+            cut = 0 if k == 0 else 1
+            pieces.append((seg["yh"][:, cut:], seg["valid"][:, cut:],
+                           tuple(x[:, cut:] for x in seg["outputs"])))  # fmt: skip
+            t_start, Y = float(ts[a]), seg["Y_end"]
+            solver = seg["status"][seg["tau_death"] >= seg["tau_reached"]]
+            over = options.max_steps is not None and int(np.max(stats["num_steps"])) > options.max_steps
+            if over:  # the step budget is checked at segment ends
+                seg["status"] = np.where(seg["status"] == Status.OK, Status.MAX_STEPS, seg["status"])
+            if over or np.any((solver != Status.OK)) or np.all(status0 != Status.OK):
+                solver_failed = True
+                break
+            bar.reached(float(ts[b]))
+    finally:
+        bar.close(failed=solver_failed)
+    status, t_end = (np.asarray(x) for x in _finish(seg, status0, t0, t_start, t1))
+    n = len(ts)
+    B = status.shape[0]
+
+    def cat(parts, fill):
+        x = np.concatenate(parts, axis=1)
+        pad = np.full((B, n - x.shape[1]) + x.shape[2:], fill, dtype=x.dtype)
+        return np.concatenate([x, pad], axis=1)
+
+    yh = cat([p[0] for p in pieces], np.nan)
+    valid = cat([p[1] for p in pieces], False)
+    outputs = tuple(jnp.asarray(cat([p[2][j] for p in pieces], np.nan)) for j in range(4))
+    return _solution(jnp.broadcast_to(jnp.asarray(ts), (B, n)), from_scaled(jnp.asarray(yh)),
+                     outputs, jnp.asarray(valid), jnp.asarray(status), jnp.asarray(t_end),
+                     {k: jnp.asarray(v) for k, v in stats.items()})  # fmt: skip
 
 
 def simulate_batch(
@@ -208,20 +242,21 @@ def simulate_batch(
     rate: float = 1000.0,
     y0: State | None = None,
     batched_command: bool = False,
-    rtol: float = 1e-6,
-    atol: float | None = None,
-    solver: diffrax.AbstractSolver | None = None,
-    max_steps: int | None = DEFAULT_MAX_STEPS,
-    adjoint: diffrax.AbstractAdjoint | None = None,
-    progress: bool = False,
-    dt0: float | None = None,
-    chunk: int | None = DEFAULT_CHUNK,
+    options: SolverOptions | None = None,
+    rtol: float = UNSET,
+    atol: float | None = UNSET,
+    solver: diffrax.AbstractSolver | None = UNSET,
+    max_steps: int | None = UNSET,
+    adjoint: diffrax.AbstractAdjoint | None = UNSET,
+    progress: bool = UNSET,
+    dt0: float | None = UNSET,
+    chunk: int | None = UNSET,
 ) -> Solution:
     """Simulate B facilities together, with one shared adaptive step (see module docs).
 
     The batched counterpart of `jax.vmap(simulate)` for Monte-Carlo work on the CPU: the
-    same model, solver and tolerances, 1.4-1.6x its throughput on one core
-    (`benchmarks/README.md`).
+    same model, solver and tolerances, and more throughput (`benchmarks/results.json`,
+    section `batch`; `benchmarks/README.md`).
 
     **Arguments:**
     - `params`: a batch of B facilities: every numeric leaf carries a leading axis of size
@@ -229,16 +264,16 @@ def simulate_batch(
     - `command`: one command shared by all members, or (with `batched_command=True`) a
       batch of B commands built the same way.
     - `y0`: a `State` with leading axis B; default the closed-loop equilibrium of each
-      member (`initial_state`, vmapped).
-    - `t1`, `t0`, `rate`, `rtol`, `atol`, `solver`, `max_steps`, `adjoint`, `progress`,
-      `dt0`: as for `simulate`.  The tolerance holds for every member (the step is accepted
-      only when the worst member's error norm is <= 1).  `max_steps` counts the shared
-      steps.
-    - `chunk`: members per shared solve (default 64).  A larger batch is split into
-      balanced chunks solved one after another: each chunk's arrays stay in the caches
-      (B = 1024 on one core: 190 sim-s/s in one solve, 228-239 in chunks of 32-64), and
-      members share steps (and a failing member's small steps) within their chunk only.
-      `None`: the whole batch in one solve.
+      member (computed in the same compiled computation; a member without one gets the
+      status `INVALID_PARAMS`).
+    - `t1`, `t0`, `rate`, `options` and its overrides `rtol`, `atol`, `solver`,
+      `max_steps`, `adjoint`, `progress`, `dt0`: as for `simulate` (no fixed step `dt`).
+      The tolerance holds for every member (the step is accepted only when the worst
+      member's error norm is <= 1).  `max_steps` counts the shared steps.
+    - `chunk` (`SolverOptions.chunk`): members per shared solve (default 64).  A larger
+      batch is split into balanced chunks solved one after another: each chunk's arrays
+      stay in the caches, and members share steps (and a failing member's small steps)
+      within their chunk only.  `None`: the whole batch in one solve.
 
     **Returns:** a `Solution` whose fields carry the leading batch axis (as from
     `jax.vmap(simulate)`): `status`, `t_end`, `valid` per member; `stats` are the shared
@@ -251,33 +286,24 @@ def simulate_batch(
     the step control, not by a root finder, so `t_end` is accurate to about `atol`
     seconds rather than to round-off.  No `throw`: read `Solution.status`.
     """
-    if not t1 > t0:
-        raise ValueError(f"t1 must be greater than t0, got t0={t0}, t1={t1}")
-    if not rate > 0:
-        raise ValueError(f"rate must be positive, got {rate}")
-    if chunk is not None and not (isinstance(chunk, int) and chunk >= 1):
+    if chunk is not UNSET and chunk is not None and (isinstance(chunk, bool)
+                                                     or not isinstance(chunk, int) or chunk < 1):  # fmt: skip
         raise ValueError(f"chunk must be a positive integer or None, got {chunk!r}")
+    options = resolve_options(options, rtol=rtol, atol=atol, solver=solver,
+                              max_steps=max_steps, adjoint=adjoint, progress=progress,
+                              dt0=dt0, chunk=chunk)  # fmt: skip
+    if options.dt is not None:
+        raise ValueError("simulate_batch: fixed steps (dt) are not supported; use jax.vmap(simulate)")
+    ts = check_grid(t0, t1, rate)
     B = _batch_size(params)
-    ts = jnp.asarray(sample_times(float(t0), float(t1), float(rate)))
-    cax = 0 if batched_command else None
-    if y0 is None:
-        y0 = jax.vmap(initial_state, in_axes=(0, cax, None))(params, command, t0)
-    lead = {x.shape[0] for x in jax.tree.leaves(y0)}
-    if lead != {B}:
-        raise ValueError(f"simulate_batch: y0 needs the leading batch axis {B}, got {lead}")
-    return _solve_batch(
-        params,
-        command,
-        bool(batched_command),
-        y0,
-        ts,
-        default_solver() if solver is None else solver,
-        float(rtol),
-        float(rtol if atol is None else atol),
-        max_steps,
-        diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
-        bool(progress),
-        dt0,
-        chunk,
-    )
-
+    if y0 is not None:
+        lead = {x.shape[0] for x in jax.tree.leaves(y0)}
+        if lead != {B}:
+            raise ValueError(f"simulate_batch: y0 needs the leading batch axis {B}, got {lead}")
+    enable_compilation_cache()
+    batched_command = bool(batched_command)
+    if options.progress and not _traced((params, command, y0)):
+        return _batch_segments(params, command, batched_command, y0, ts, float(rate), options)
+    rel = _segments.relative_grid(ts, 0, len(ts) - 1, float(rate))
+    return _batch_whole(params, command, batched_command, y0, float(t0), rel,
+                        options.replace(progress=False), jnp.asarray(ts))  # fmt: skip

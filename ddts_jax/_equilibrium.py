@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
+from ._cache import enable_compilation_cache
 from ._commands import AbstractCommand
 from ._dynamics import table_forces
+from ._errors import SimulationError
 from ._kinematics import actuator_frames, actuator_lengths, rotation_matrix
 from ._params import Params
 from ._state import State
@@ -33,13 +37,17 @@ def static_pressures(
     return frames.l_p, F / (params.hydraulics.A_1 + params.hydraulics.A_2)
 
 
-@eqx.filter_jit
+#: `SimulationError` reason when the closed-loop equilibrium is not found
+NO_EQUILIBRIUM = "invalid parameters: no closed-loop static equilibrium found (initial state)"
+
+
 def initial_state(
     params: Params,
     command: AbstractCommand,
     t0: ArrayLike = 0.0,
     *,
     mode: str = "equilibrium",
+    throw: bool = True,
 ) -> State:
     """The closed-loop static equilibrium for the command frozen at `t0` with zero rate.
 
@@ -52,10 +60,37 @@ def initial_state(
       K_f (l_c(t0) - l_p) = Q0/K_g for every leg: the table sits below the command by the
       leakage droop and the vector field of the frozen command is zero to round-off.
       `"command_pose"` puts the table exactly on the commanded pose (not an equilibrium).
+    - `throw`: when the root find fails, raise `SimulationError` (outside `jit`/`vmap`).
+      Under a transformation, or with `throw=False`, a failed member's state is NaN (a
+      simulation from it then ends at t0 with a non-finite-state status).
 
     **Returns:** a `State`.  Differentiable with respect to `params` (implicit function
     theorem through the root find).
     """
+    if mode not in ("equilibrium", "command_pose"):
+        raise ValueError(f"mode must be 'equilibrium' or 'command_pose', got {mode!r}")
+    enable_compilation_cache()
+    y0, ok = _initial_state_jit(params, command, t0, mode)
+    if throw and not isinstance(ok, jax.core.Tracer) and np.ndim(ok) == 0 and not bool(ok):
+        raise SimulationError(NO_EQUILIBRIUM, float(t0))
+    return y0
+
+
+@eqx.filter_jit
+def _initial_state_jit(params, command, t0, mode):
+    y0, ok = equilibrium(params, command, t0, mode=mode)
+    return jax.tree.map(lambda x: jnp.where(ok, x, jnp.nan), y0), ok
+
+
+def equilibrium(
+    params: Params,
+    command: AbstractCommand,
+    t0: ArrayLike = 0.0,
+    *,
+    mode: str = "equilibrium",
+) -> tuple[State, Bool[Array, ""]]:
+    """`initial_state` without its checks, for use inside a compiled solve: (the state,
+    whether the root find succeeded).  No host callback (the root find does not throw)."""
     t0 = jnp.asarray(t0, dtype=jnp.float64)
     pose_c = command.pose(t0)
     servo, hyd = params.servo, params.hydraulics
@@ -69,18 +104,20 @@ def initial_state(
             return servo.K_f * (l_c - l_p) - leak * p1 / servo.K_g
 
         sol = optx.root_find(
-            residual, optx.Newton(rtol=1e-13, atol=1e-13), pose_c, max_steps=64, throw=True
+            residual, optx.Newton(rtol=1e-13, atol=1e-13), pose_c, max_steps=64, throw=False
         )
         pose = sol.value
+        ok = (sol.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(pose))
     elif mode == "command_pose":
         pose = pose_c
+        ok = jnp.asarray(True)
     else:
         raise ValueError(f"mode must be 'equilibrium' or 'command_pose', got {mode!r}")
 
     l_p, p1 = static_pressures(params, command, pose, t0)
     Q0 = leak * p1
     zero6 = jnp.zeros(6)
-    return State(
+    state = State(
         r_I=pose[:3],
         euler=pose[3:],
         v_T=jnp.zeros(3),
@@ -97,4 +134,4 @@ def initial_state(
         Q0=Q0,
         Qdot0=zero6,
     )
-
+    return state, ok & jnp.all(jnp.isfinite(p1))

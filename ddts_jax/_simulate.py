@@ -12,25 +12,22 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
+from . import _segments
+from ._cache import enable_compilation_cache
 from ._commands import AbstractCommand
-from ._equilibrium import initial_state
+from ._equilibrium import NO_EQUILIBRIUM, equilibrium
 from ._errors import SimulationError
+from ._fast_field import from_scaled, scaled_field, to_scaled
 from ._kinematics import actuator_frames, leg_commands, leg_vectors, rotation_matrix
 from ._linalg import rows_dot
+from ._options import DEFAULT_MAX_STEPS, UNSET, SolverOptions, resolve_options
 from ._params import Params
+from ._segments import sample_times
 from ._state import State
-from ._vector_field import vector_field
+from ._status import Status, from_diffrax
 
-#: `Solution.status` codes.
-STATUS_OK, STATUS_SOLVER, STATUS_NONFINITE, STATUS_STROKE = 0, 1, 2, 3
-STATUS_TEXT = {
-    STATUS_OK: "ok",
-    STATUS_SOLVER: "solver failure",
-    STATUS_NONFINITE: "non-finite state",
-    STATUS_STROKE: "stroke limit exceeded",
-}
+__all__ = ["DEFAULT_MAX_STEPS", "STATS_KEYS", "Solution", "sample_times", "simulate"]
 
-DEFAULT_MAX_STEPS = 100_000
 #: the diffrax statistics kept in `Solution.stats`
 STATS_KEYS = ("num_steps", "num_accepted_steps", "num_rejected_steps")
 
@@ -41,10 +38,9 @@ class Solution(eqx.Module):
     Channels: `pose` (x_I, y_I, z_I, theta, psi, phi), `cmd_pose` (the command),
     `l_p` / `ldot_p` (actuator lengths and rates, eqs 111-114), `l_c` (commanded lengths,
     eq 20), `p1`, `p2` and `dp = p1 - p2` (Pa), and the full `state`.  Samples after a
-    terminating failure are NaN.  `status` is 0 (ok), 1 (solver failure), 2 (non-finite
-    state) or 3 (a leg left its stroke [l_0, l_0 + l_pm]); `t_end` is the time reached
-    (the failure time when `status != 0`).  `result` is diffrax's RESULTS and `stats` its
-    statistics (`num_steps`, `num_accepted_steps`, `num_rejected_steps`).
+    terminating failure are NaN (`valid` is False there).  `status` is a `Status` value
+    (int32; 0 ok); `t_end` is the time reached (the failure time when `status != 0`).
+    `stats`: the solver's `num_steps`, `num_accepted_steps`, `num_rejected_steps`.
     """
 
     t: Float[Array, " time"]
@@ -60,33 +56,21 @@ class Solution(eqx.Module):
     valid: Bool[Array, " time"]
     status: Int[Array, ""]
     t_end: Float[Array, ""]
-    result: diffrax.RESULTS
     stats: dict[str, Any]
 
     @property
     def ok(self) -> Bool[Array, ""]:
-        return self.status == STATUS_OK
+        return self.status == Status.OK
 
     def reason(self) -> str:
-        """Human-readable status of a single (unbatched) solution."""
-        code = int(self.status)
-        if code == STATUS_SOLVER:  # diffrax's own explanation, e.g. max_steps reached
-            return f"{STATUS_TEXT[code]}: {diffrax.RESULTS[self.result]}"
-        return STATUS_TEXT[code]
+        """The status message of a single (unbatched) solution (`Status.message`)."""
+        code = Status(int(self.status))
+        return NO_EQUILIBRIUM if code == Status.INVALID_PARAMS else code.message
 
 
 def default_solver() -> diffrax.AbstractSolver:
-    """The default integrator: diffrax `Tsit5` with a PI step controller (see docs)."""
-    return diffrax.Tsit5()
-
-
-def sample_times(t0: float, t1: float, rate: float) -> np.ndarray:
-    """Output times t0, t0 + 1/rate, ... <= t1, plus t1 itself when it is not on the grid."""
-    n = int(np.floor((t1 - t0) * rate * (1 + 1e-12))) + 1
-    ts = t0 + np.arange(n) / rate
-    if t1 - ts[-1] > 1e-9 / rate:
-        ts = np.append(ts, t1)
-    return ts
+    """The default integrator: diffrax `Tsit5` (see docs/model.md section 8)."""
+    return SolverOptions().solver
 
 
 def _outputs(params: Params, command: AbstractCommand, t, y: State):
@@ -107,105 +91,159 @@ def stroke_margin(params: Params, y: State) -> Array:
     return jnp.min(jnp.minimum(l_p - act.l_0, act.l_0 + act.l_pm - l_p))
 
 
-def _nan_field(t, y: State, args) -> State:
-    return jax.tree.map(lambda x: jnp.full_like(x, jnp.nan), y)
+def channels(params, command, t, ys: State, valid):
+    """The `_outputs` channels of sampled states `ys` at times `t`, NaN where not `valid`."""
+    out = jax.vmap(lambda ti, yi: _outputs(params, command, ti, yi))(t, ys)
+    return tuple(jnp.where(valid[:, None], x, jnp.nan) for x in out)
 
 
-@jax.custom_jvp
-def _field_own_computation(t, y: State, args) -> State:
-    """`vector_field`, evaluated as a separate XLA computation (see `_solve`)."""
-    return jax.lax.cond(jnp.isfinite(t), vector_field, _nan_field, t, y, args)
+def start_status(params, y0: State, ok) -> Array:
+    """Status of an initial state: INVALID_PARAMS (no equilibrium), NONFINITE, STROKE (a leg
+    outside its stroke: a diffrax event fires on a sign change only) or OK."""
+    finite = jnp.all(jnp.isfinite(y0.to_flat()))
+    outside = ~(stroke_margin(params, y0) > 0.0)
+    return jnp.where(~ok, Status.INVALID_PARAMS,
+                     jnp.where(~finite, Status.NONFINITE,
+                               jnp.where(outside, Status.STROKE, Status.OK))).astype(jnp.int32)  # fmt: skip
 
 
-@_field_own_computation.defjvp
-def _field_own_computation_jvp(primals, tangents):
-    return jax.jvp(vector_field, primals, tangents)
+def _start(params, command, y0, t0):
+    """(y0, status at t0): `y0`, or the closed-loop equilibrium when it is None."""
+    if y0 is None:
+        y0, ok = equilibrium(params, command, t0)
+    else:
+        ok = jnp.asarray(True)
+    return y0, start_status(params, y0, ok)
 
 
-@eqx.filter_jit
-def _solve(
-    params: Params,
-    command: AbstractCommand,
-    y0: State,
-    ts: Array,
-    solver: diffrax.AbstractSolver,
-    rtol: float,
-    atol: float,
-    max_steps: int | None,
-    adjoint: diffrax.AbstractAdjoint,
-    progress: bool,
-    dt0: float | None,
-    fixed_step: bool,
-) -> Solution:
-    # The solver integrates the flat 90-vector divided by each state's typical magnitude:
-    # one array instead of 15 pytree leaves (every Runge-Kutta stage combination is then
-    # one kernel, not fifteen) and per-state absolute tolerances atol * magnitude.
-    scale = State.typical_scale().to_flat()
+class Segment(eqx.Module):
+    """One solve over `t_start + rel` (see `_segments`)."""
 
-    def unscale(yh):
-        return State.from_flat(yh * scale)
+    yh: Array  # (K+1, 90) scaled states, NaN where not valid
+    valid: Array  # (K+1,)
+    tau_end: Array  # time reached, relative to the segment start
+    status: Array
+    stats: dict
+    yh_end: Array  # (90,) state at tau_end
+    outputs: tuple  # channels (l_p, ldot_p, cmd_pose, l_c), NaN where not valid
 
-    def scaled_field(t, yh, args):
-        # The vector field runs as its own XLA computation, a branch of a `cond` that is
-        # taken for every finite t (the other branch gives NaN, as the field itself would):
-        # all its buffers are then State leaves of <= 512 bytes, which XLA's CPU runtime
-        # executes kernel after kernel on the calling thread, instead of scheduling them
-        # across its thread pool as it does for computations with larger buffers (the
-        # 720-byte flat state).  About 20 % off a single trajectory, 13 % in a process pinned
-        # to one core (benchmarks/README.md); under
-        # vmap the predicate is batched, the cond becomes a select and changes nothing.
-        # Derivatives use the plain field (the transposed cond made jax.grad 25 % slower).
-        return _field_own_computation(t, unscale(yh), args).to_flat() / scale
+
+def _segment(params, command, yh0, frozen, t_start, rel: tuple, options: SolverOptions):
+    """Integrate the scaled state from `yh0` at `t_start` over the relative grid `rel`
+    (static).  A `frozen` start (its status already decided) has a zero field."""
+    rel_np = np.asarray(rel)
+
+    def field(tau, yh, args):
+        p, c, ts0, frz = args
+        return jnp.where(frz, 0.0, scaled_field(ts0 + tau, yh, (p, c)))
 
     # (diffrax calls event functions with keywords t, y, args)
     def stroke(t, y, args, **kwargs):  # real-valued: the root finder locates the crossing
-        return stroke_margin(args[0], unscale(y))
+        return stroke_margin(args[0], from_scaled(y))
 
     def nonfinite(t, y, args, **kwargs):
         return jnp.logical_not(jnp.all(jnp.isfinite(y)))
 
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(scaled_field),
-        solver,
-        ts[0],
-        ts[-1],
-        dt0,
-        y0.to_flat() / scale,
-        args=(params, command),
-        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
-        stepsize_controller=(
-            diffrax.PIDController(rtol=rtol, atol=atol) if dt0 is None or not fixed_step
-            else diffrax.ConstantStepSize()
-        ),
-        adjoint=adjoint,
-        event=diffrax.Event(
-            (stroke, nonfinite), root_finder=optx.Newton(rtol=1e-10, atol=1e-10)
-        ),
-        max_steps=max_steps,
-        throw=False,  # failures are data (status); `simulate` raises if asked
-        progress_meter=diffrax.TqdmProgressMeter() if progress else diffrax.NoProgressMeter(),
+    y_safe = jnp.where(jnp.isfinite(yh0), yh0, 0.0)
+    sol = options.solve(
+        diffrax.ODETerm(field),
+        rel_np,
+        y_safe,
+        (params, command, t_start, frozen),
+        event=diffrax.Event((stroke, nonfinite), root_finder=optx.Newton(rtol=1e-10, atol=1e-10)),
     )
     # The second SubSaveAt holds the time the solve actually reached (the event time when
     # one terminated it; diffrax's `sol.t1` is the requested end time).
-    t_end = sol.ts[1][-1]
-    # diffrax reports a real-valued event on a sign change only: a start outside the
-    # stroke is a failure at t0.
-    outside0 = stroke_margin(params, y0) <= 0.0
-    t_end = jnp.where(outside0, ts[0], t_end)
-    valid = ts <= t_end
-    ys = unscale(jnp.where(valid[:, None], sol.ys[0], jnp.nan))
-    l_p, ldot_p, cmd_pose, l_c = jax.vmap(lambda t, y: _outputs(params, command, t, y))(ts, ys)
-    stroke_hit, nonfinite_hit = sol.event_mask
+    tau_end = jnp.where(frozen, 0.0, sol.ts[1][-1])
+    valid = rel_np <= tau_end
+    yh = jnp.where(valid[:, None], sol.ys[0], jnp.nan).at[0].set(yh0)
+    _, nonfinite_hit = sol.event_mask
     status = jnp.where(
-        (sol.result == diffrax.RESULTS.event_occurred) | outside0,
-        jnp.where(nonfinite_hit & ~outside0, STATUS_NONFINITE, STATUS_STROKE),
-        jnp.where(sol.result == diffrax.RESULTS.successful, STATUS_OK, STATUS_SOLVER),
-    )
-    return _solution(ts, ys, (l_p, ldot_p, cmd_pose, l_c), valid, status, t_end, sol.result,
-                     {k: sol.stats[k] for k in STATS_KEYS})  # fmt: skip
+        sol.result == diffrax.RESULTS.event_occurred,
+        jnp.where(nonfinite_hit, Status.NONFINITE, Status.STROKE),
+        from_diffrax(sol.result),
+    ).astype(jnp.int32)
+    ys = from_scaled(yh)
+    outputs = channels(params, command, t_start + rel_np, ys, valid)
+    return Segment(yh, valid, tau_end, status, {k: sol.stats[k] for k in STATS_KEYS},
+                   sol.ys[1][-1], outputs)  # fmt: skip
 
 
-def _solution(ts, ys: State, outputs, valid, status, t_end, result, stats) -> Solution:
+@eqx.filter_jit
+def _simulate_whole(params, command, y0, t0: float, rel: tuple, options, ts):
+    """Initial state and the whole solve: the one compiled computation of `simulate`."""
+    y0, status0 = _start(params, command, y0, t0)
+    frozen = status0 != Status.OK
+    seg = _segment(params, command, to_scaled(y0), frozen, t0, rel, options)
+    status = jnp.where(frozen, status0, seg.status)
+    t_end = jnp.where(status == Status.OK, ts[-1], t0 + seg.tau_end)
+    return _solution(ts, from_scaled(seg.yh), seg.outputs, seg.valid, status, t_end, seg.stats)
+
+
+_start_jit = eqx.filter_jit(lambda params, command, y0, t0: (lambda y, s: (to_scaled(y), s))(
+    *_start(params, command, y0, t0)))  # fmt: skip
+_segment_jit = eqx.filter_jit(_segment)
+
+
+def _simulate_segments(params, command, y0, ts, rate, options) -> Solution:
+    """`simulate` with a progress bar: the solve in segments, the bar updated between them."""
+    t0, t1 = float(ts[0]), float(ts[-1])
+    yh, status0 = _start_jit(params, command, y0, t0)
+    pieces, stats = [], {k: 0 for k in STATS_KEYS}
+    status, t_end = int(status0), t0
+    bar = _segments.Bar(t0, t1, "ddts simulate")
+    try:
+        for k, (a, b) in enumerate(_segments.plan(ts, _segments.n_segments(t0, t1))):
+            rel = _segments.relative_grid(ts, a, b, rate)
+            frozen = status != Status.OK
+            seg = jax.device_get(_segment_jit(params, command, yh, jnp.asarray(frozen),
+                                             jnp.asarray(ts[a]), rel, options))
+            pieces.append(_drop_first(seg, k))
+            for key in STATS_KEYS:
+                stats[key] += int(seg.stats[key])
+            if frozen:
+                break
+            status = int(seg.status)
+            if options.max_steps is not None and status == Status.OK \
+                    and stats["num_steps"] > options.max_steps:  # fmt: skip
+                status = int(Status.MAX_STEPS)
+            if status != Status.OK:
+                t_end = float(ts[a]) + float(seg.tau_end)
+                break
+            t_end = float(ts[b])
+            yh = seg.yh_end
+            bar.reached(t_end)
+    finally:
+        bar.close(failed=status != Status.OK)
+    return _assemble(ts, pieces, status, t_end, stats)
+
+
+def _drop_first(seg: Segment, k: int) -> Segment:
+    if k == 0:
+        return seg
+    return eqx.tree_at(lambda s: (s.yh, s.valid, s.outputs), seg,
+                       (seg.yh[1:], seg.valid[1:], tuple(x[1:] for x in seg.outputs)))  # fmt: skip
+
+
+def _assemble(ts, pieces, status, t_end, stats) -> Solution:
+    """A `Solution` from host-side segments (samples after the last one are NaN)."""
+    n = len(ts)
+
+    def cat(parts, width):
+        x = np.concatenate(parts, axis=0)
+        pad = np.full((n - x.shape[0],) + x.shape[1:], np.nan if width else False)
+        return np.concatenate([x, pad.astype(x.dtype)], axis=0)
+
+    yh = cat([p.yh for p in pieces], 1)
+    valid = cat([p.valid for p in pieces], 0)
+    outputs = tuple(cat([p.outputs[j] for p in pieces], 1) for j in range(4))
+    return _solution(jnp.asarray(ts), from_scaled(jnp.asarray(yh)),
+                     tuple(jnp.asarray(x) for x in outputs), jnp.asarray(valid),
+                     jnp.asarray(status, jnp.int32), jnp.asarray(t_end, jnp.float64),
+                     {k: jnp.asarray(v, jnp.int32) for k, v in stats.items()})  # fmt: skip
+
+
+def _solution(ts, ys: State, outputs, valid, status, t_end, stats) -> Solution:
     """A `Solution` from the sampled states, the `_outputs` channels and the status (shared
     by `simulate` and `simulate_batch`; fields may carry a leading batch axis)."""
     l_p, ldot_p, cmd_pose, l_c = outputs
@@ -223,9 +261,20 @@ def _solution(ts, ys: State, outputs, valid, status, t_end, result, stats) -> So
         valid=valid,
         status=status.astype(jnp.int32),
         t_end=t_end,
-        result=result,
         stats=stats,
     )
+
+
+def _traced(x) -> bool:
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(x))
+
+
+def check_grid(t0, t1, rate) -> np.ndarray:
+    if not t1 > t0:
+        raise ValueError(f"t1 must be greater than t0, got t0={t0}, t1={t1}")
+    if not rate > 0:
+        raise ValueError(f"rate must be positive, got {rate}")
+    return sample_times(float(t0), float(t1), float(rate))
 
 
 def simulate(
@@ -236,75 +285,61 @@ def simulate(
     t0: float = 0.0,
     rate: float = 1000.0,
     y0: State | None = None,
-    rtol: float = 1e-6,
-    atol: float | None = None,
-    solver: diffrax.AbstractSolver | None = None,
-    max_steps: int | None = DEFAULT_MAX_STEPS,
     throw: bool = True,
-    adjoint: diffrax.AbstractAdjoint | None = None,
-    progress: bool = False,
-    dt0: float | None = None,
-    dt: float | None = None,
+    options: SolverOptions | None = None,
+    rtol: float = UNSET,
+    atol: float | None = UNSET,
+    solver: diffrax.AbstractSolver | None = UNSET,
+    max_steps: int | None = UNSET,
+    adjoint: diffrax.AbstractAdjoint | None = UNSET,
+    progress: bool = UNSET,
+    dt0: float | None = UNSET,
+    dt: float | None = UNSET,
 ) -> Solution:
     """Simulate the DDTS table from `t0` to `t1` under `command`.
 
     **Arguments:**
     - `params`, `command`: the facility (`load_params`) and the command (`load_command`).
-    - `t1`, `t0`: time span, s.  `rate`: output sample rate, Hz (outputs at t0 + k/rate).
+    - `t1`, `t0`: time span, s (Python numbers: the output grid is a compile-time
+      constant).  `rate`: output sample rate, Hz (outputs at t0 + k/rate, and t1).
     - `y0`: initial `State`; default `initial_state(params, command, t0)` (closed-loop
-      equilibrium of the command frozen at t0).
-    - `rtol`, `atol`: step-size control.  Each state is measured relative to its typical
-      magnitude (`State.typical_scale()`: 1 m, 1 MPa, ...), so `atol` is relative to that
-      magnitude; default `atol = rtol`.
-    - `solver`: a diffrax solver; default `Tsit5` (chosen by measurement, docs/model.md).
-    - `max_steps`: step budget (a tight one bounds the cost of a failing batch member).
-    - `throw`: raise on failure (solver failure, non-finite state, stroke limit).  Outside
-      `jit`/`vmap` this raises `SimulationError` with the reason and the time; under a
-      transformation (the status is traced) an `equinox` runtime error is raised when any
-      member failed.  Pass `throw=False` for batches and inspect `Solution.status`.
-    - `adjoint`: diffrax adjoint; default `RecursiveCheckpointAdjoint` (reverse mode, for
-      `jax.grad`); use `diffrax.ForwardMode()` for `jax.jacfwd`.
-    - `progress`: show a tqdm progress bar.
-    - `dt0`: first step of the adaptive solver (default: chosen by diffrax).
-    - `dt`: take fixed steps of `dt` seconds instead of adaptive ones (`rtol`/`atol` are then
-      unused).  Under `vmap` adaptive members run in lock-step until the slowest finishes;
-      fixed steps cost the same for every member.  The accuracy is then the user's
-      responsibility: `benchmarks/solver_choice.py` measures it for the default command
-      (Tsit5 is stable up to about dt = 5 ms for the reference facility).
+      equilibrium of the command frozen at t0), solved inside the same compiled computation.
+    - `throw`: raise on failure.  Outside `jit`/`vmap` this raises `SimulationError` with
+      the reason and the time, after the solve (which itself never throws).  Under a
+      transformation the status is traced, so an equinox runtime error (`eqx.error_if`) is
+      raised when any member failed; that check is a host callback in *your* computation
+      (keeping it out of the persistent compilation cache): pass `throw=False` under
+      `jit`/`vmap` and inspect `Solution.status`.
+    - `options`: a `SolverOptions` (solver, tolerances, controller, step budget, adjoint,
+      fixed step, progress bar).  The keyword arguments `rtol`, `atol`, `solver`,
+      `max_steps`, `adjoint`, `progress`, `dt0`, `dt` override its fields (see
+      `SolverOptions` for their meaning; defaults: Tsit5, rtol = atol = 1e-6,
+      max_steps = 100,000).
+    - `progress=True` draws a tqdm bar on stderr: the solve runs in segments of about
+      0.5 s, the bar updated from Python between them (results agree with one solve to the
+      tolerance; the step budget is checked at segment ends).  Ignored under `jit`/`vmap`.
 
     **Returns:** a `Solution`.  Works under `jax.vmap` over `params` and `command` and is
     differentiable with respect to every numeric parameter.
     """
-    if not t1 > t0:
-        raise ValueError(f"t1 must be greater than t0, got t0={t0}, t1={t1}")
-    if not rate > 0:
-        raise ValueError(f"rate must be positive, got {rate}")
-    if dt is not None and not dt > 0:
-        raise ValueError(f"dt must be positive, got {dt}")
-    ts = jnp.asarray(sample_times(float(t0), float(t1), float(rate)))
-    if y0 is None:
-        y0 = initial_state(params, command, t0)
-    sol = _solve(
-        params,
-        command,
-        y0,
-        ts,
-        default_solver() if solver is None else solver,
-        float(rtol),
-        float(rtol if atol is None else atol),
-        max_steps,
-        diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
-        bool(progress),
-        dt0 if dt is None else float(dt),
-        dt is not None,
-    )
+    options = resolve_options(options, rtol=rtol, atol=atol, solver=solver,
+                              max_steps=max_steps, adjoint=adjoint, progress=progress,
+                              dt0=dt0, dt=dt)  # fmt: skip
+    ts = check_grid(t0, t1, rate)
+    enable_compilation_cache()
+    traced = _traced((params, command, y0))
+    if options.progress and not traced:
+        sol = _simulate_segments(params, command, y0, ts, float(rate), options)
+    else:
+        rel = _segments.relative_grid(ts, 0, len(ts) - 1, float(rate))
+        sol = _simulate_whole(params, command, y0, float(t0), rel, options.replace(progress=False),
+                              jnp.asarray(ts))  # fmt: skip
     if not throw:
         return sol
-    if isinstance(sol.status, jax.core.Tracer) or np.ndim(sol.status) != 0:
-        failed = jnp.any(sol.status != STATUS_OK)
-        return eqx.error_if(sol, failed, "ddts_jax.simulate: simulation failed (solver failure, "
-                            "non-finite state or stroke limit); pass throw=False and read "
-                            "Solution.status / Solution.t_end")  # fmt: skip
-    if int(sol.status) != STATUS_OK:
+    if _traced(sol.status) or np.ndim(sol.status) != 0:
+        failed = jnp.any(sol.status != Status.OK)
+        return eqx.error_if(sol, failed, "ddts_jax.simulate: simulation failed (see Status); "
+                            "pass throw=False and read Solution.status / Solution.t_end")  # fmt: skip
+    if int(sol.status) != Status.OK:
         raise SimulationError(sol.reason(), float(sol.t_end))
     return sol

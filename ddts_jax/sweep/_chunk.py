@@ -24,22 +24,24 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._batch import simulate_batch
+from .._cache import enable_compilation_cache
 from .._errors import ParameterError
+from .._options import SolverOptions
 from .._params import set_value, validate_params
-from .._simulate import STATUS_OK, STATUS_SOLVER, STATUS_TEXT, simulate
+from .._simulate import simulate
+from .._status import Status
 from ._spec import BUILTIN_METRICS, SweepSpec
-
-#: status code (host side only) of a sample whose parameters are not physically valid.
-STATUS_INVALID = 10
-_MAX_STEPS_FLAG = 100  # added to STATUS_SOLVER when the step budget ran out
 
 
 def status_text(code: int, detail: str = "") -> str:
-    if code == STATUS_INVALID:
-        return f"invalid parameters: {detail}"
-    if code == STATUS_SOLVER + _MAX_STEPS_FLAG:
-        return f"{STATUS_TEXT[STATUS_SOLVER]} (max_steps reached)"
-    return STATUS_TEXT[int(code)]
+    """The `status` column's text of a sample (`Status.text`; docs/sweep.md)."""
+    return Status.text(code, detail)
+
+
+def solver_options(spec: SweepSpec) -> SolverOptions:
+    """The solver configuration of a sweep's samples."""
+    adjoint = diffrax.ForwardMode() if spec.gradient_names() else diffrax.RecursiveCheckpointAdjoint()
+    return SolverOptions(rtol=spec.rtol, max_steps=spec.max_steps, adjoint=adjoint)
 
 
 def _metrics(spec: SweepSpec, params, sol) -> dict[str, jax.Array]:
@@ -91,7 +93,7 @@ def _chunk_function(spec: SweepSpec):
     grad_names = spec.gradient_names()
     keys = spec.keys
     stride = spec.history_stride
-    adjoint = diffrax.ForwardMode() if grad_names else None
+    options = solver_options(spec)
 
     def with_values(params, values):
         p = params
@@ -107,10 +109,7 @@ def _chunk_function(spec: SweepSpec):
 
     def solve(params, command, values):
         p = with_values(params, values)
-        sol = simulate(
-            p, command, spec.t1, rate=spec.rate, rtol=spec.rtol, throw=False,
-            max_steps=spec.max_steps, adjoint=adjoint,
-        )  # fmt: skip
+        sol = simulate(p, command, spec.t1, rate=spec.rate, throw=False, options=options)
         return sol, metrics_of(p, sol)
 
     def one(params, command, values):
@@ -127,17 +126,13 @@ def _chunk_function(spec: SweepSpec):
         return finish(sol, m, jac)
 
     def finish(sol, m, jac):
-        ok = sol.status == STATUS_OK
-        code = jnp.where(
-            (sol.status == STATUS_SOLVER) & (sol.result == diffrax.RESULTS.max_steps_reached),
-            STATUS_SOLVER + _MAX_STEPS_FLAG, sol.status,
-        )  # fmt: skip
+        ok = sol.status == Status.OK
         metrics = jnp.stack([m[k] for k in metric_names])
         out = {
             "metrics": jnp.where(ok, metrics, jnp.nan),
             "grads": jnp.where(ok, jac, jnp.nan),
             "n_steps": sol.stats["num_steps"],
-            "status": code,
+            "status": sol.status,
             "t_end": sol.t_end,
         }
         if stride:
@@ -147,8 +142,7 @@ def _chunk_function(spec: SweepSpec):
 
     def shared(params, command, values):
         ps = jax.vmap(with_values, in_axes=(None, 0))(params, values)
-        sol = simulate_batch(ps, command, spec.t1, rate=spec.rate, rtol=spec.rtol,
-                             max_steps=spec.max_steps)  # fmt: skip
+        sol = simulate_batch(ps, command, spec.t1, rate=spec.rate, options=options)
         jac = jnp.zeros((values.shape[0], 0, len(keys)))
         return jax.vmap(lambda p, s, j: finish(s, metrics_of(p, s), j))(ps, sol, jac)
 
@@ -161,6 +155,7 @@ class ChunkRunner:
     """Runs the chunks of one sweep definition with its (cached) compiled function."""
 
     def __init__(self, spec: SweepSpec):
+        enable_compilation_cache()
         self.spec = spec
         self.metric_names = BUILTIN_METRICS + tuple(spec.metrics)
         self.grad_names = spec.gradient_names()
@@ -196,7 +191,7 @@ class ChunkRunner:
         out = {k: np.array(v[: hi - lo]) for k, v in jax.device_get(out).items()}
         codes = out["status"].astype(np.int64)
         for i in invalid:
-            codes[i] = STATUS_INVALID
+            codes[i] = Status.INVALID_PARAMS
             out["metrics"][i] = np.nan
             out["grads"][i] = np.nan
             out["n_steps"][i] = 0
@@ -216,7 +211,7 @@ class ChunkRunner:
             "grads": np.full((n, len(self.grad_names), len(spec.keys)), np.nan),
             "n_steps": np.zeros(n, np.int64),
             "t_end": np.full(n, np.nan),
-            "status_text": [status_text(STATUS_INVALID, invalid[i]) for i in range(n)],
+            "status_text": [status_text(Status.INVALID_PARAMS, invalid[i]) for i in range(n)],
             "values": values,
             "sample": np.arange(lo, hi, dtype=np.int64),
         }
@@ -251,10 +246,13 @@ def runner_for(key: str, spec: SweepSpec | bytes) -> ChunkRunner:
         return runner
 
 
-def run_chunk_task(key: str, spec_bytes: bytes, index: int) -> dict[str, Any]:
-    """Worker entry point (process pool or Dask): run chunk `index` of a pickled spec."""
+def run_chunk_task(key: str, spec_bytes: bytes, index: int,
+                   cache_dir: str | None = None) -> dict[str, Any]:  # fmt: skip
+    """Worker entry point (process pool or Dask): run chunk `index` of a pickled spec.
+    `cache_dir`: the parent's compilation cache folder (shared by the workers)."""
     import ddts_jax  # noqa: F401  (float64 mode in a fresh process)
 
+    enable_compilation_cache(cache_dir)
     return runner_for(key, spec_bytes).run(index)
 
 

@@ -1,0 +1,198 @@
+"""`SolverOptions`: how every solve of ddts_jax integrates (one Module, one builder).
+
+`simulate`, `simulate_batch`, the sweep chunks, the identification residuals and the
+frequency-response dwells all build their diffrax solve from a `SolverOptions`
+(`SolverOptions.solve`), so a tolerance, a step budget or a controller means the same
+everywhere.  The entry points take `options=SolverOptions(...)` and, for convenience, the
+same names as keyword arguments (`simulate(..., rtol=1e-8)`), which override `options`.
+
+Every field is static configuration: it selects code or is a compile-time constant of the
+solve (a new `rtol` compiles a new solve, as a new solver does).  Numbers that a sweep or a
+fit varies belong in `Params`, never here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from typing import Any
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+__all__ = ["DEFAULT_MAX_STEPS", "SolverOptions", "resolve_options"]
+
+DEFAULT_MAX_STEPS = 100_000
+#: members per shared solve of `simulate_batch`
+DEFAULT_CHUNK = 64
+
+# No host callbacks in a compiled solve: they keep it out of the persistent compilation
+# cache (`_cache.py`).  diffrax checks its `SaveAt` sample times with `eqx.error_if` ("must
+# be increasing", "must lie between t0 and t1"); inside a jitted function those checks are
+# on traced values and become host callbacks.  Our sample times are built and checked in
+# Python (`_simulate.check_grid`), so while *tracing* our solves the checks use equinox's
+# "nan" mode (no callback) instead of "raise".  We call the function beneath diffrax's own
+# `filter_jit` wrapper so that no trace made in another mode is reused.
+_mode_lock = threading.RLock()
+
+
+@contextlib.contextmanager
+def _checks_without_callbacks():
+    from equinox import _errors
+
+    with _mode_lock:
+        old = getattr(_errors, "EQX_ON_ERROR", None)
+        if old is None:  # another equinox: leave it alone
+            yield
+            return
+        _errors.EQX_ON_ERROR = "nan"
+        try:
+            yield
+        finally:
+            _errors.EQX_ON_ERROR = old
+
+
+_diffeqsolve = getattr(diffrax.diffeqsolve, "__wrapped__", diffrax.diffeqsolve)
+
+
+def _opt_float(x):
+    return None if x is None else float(x)
+
+
+def _opt_int(x):
+    return None if x is None else int(x)
+
+
+class SolverOptions(eqx.Module):
+    """Solver configuration shared by every solve.
+
+    **Fields:**
+    - `solver`: a diffrax solver; default `diffrax.Tsit5()` (chosen by measurement,
+      `benchmarks/solver_choice.json`, docs/model.md section 8).
+    - `rtol`, `atol`: step-size control.  Each state is measured relative to its typical
+      magnitude (`State.typical_scale()`), so `atol` is relative to that magnitude;
+      `atol=None` means `atol = rtol`.
+    - `pcoeff`, `icoeff`, `dcoeff`: the coefficients of diffrax's `PIDController`;
+      the default (0, 1, 0) is the plain integral controller, `pcoeff=0.4, icoeff=0.3`
+      a PI controller (diffrax's suggestion for stiff-ish problems).
+    - `max_steps`: step budget of one solve (None: unbounded; needs a non-checkpointing
+      adjoint).  In `simulate_batch` it counts the shared steps.
+    - `adjoint`: diffrax adjoint; default `RecursiveCheckpointAdjoint()` (reverse mode, for
+      `jax.grad`); `diffrax.ForwardMode()` for `jax.jacfwd`.
+    - `dt0`: first step of the adaptive solver (None: chosen by diffrax).
+    - `dt`: fixed steps of `dt` seconds instead of adaptive ones (`rtol`, `atol` and the
+      controller are then unused; the accuracy is the user's responsibility,
+      `benchmarks/solver_choice.json`).
+    - `chunk`: members per shared solve of `simulate_batch` (None: one solve for the whole
+      batch).  Unused by `simulate`.
+    - `progress`: show a tqdm progress bar on stderr (the solve then runs in a few segments
+      between which Python updates the bar; ignored under `jit`/`vmap`).
+    """
+
+    solver: diffrax.AbstractSolver = eqx.field(static=True, default_factory=diffrax.Tsit5)
+    rtol: float = eqx.field(static=True, default=1e-6, converter=float)
+    atol: float | None = eqx.field(static=True, default=None, converter=_opt_float)
+    pcoeff: float = eqx.field(static=True, default=0.0, converter=float)
+    icoeff: float = eqx.field(static=True, default=1.0, converter=float)
+    dcoeff: float = eqx.field(static=True, default=0.0, converter=float)
+    max_steps: int | None = eqx.field(static=True, default=DEFAULT_MAX_STEPS,
+                                      converter=_opt_int)  # fmt: skip
+    adjoint: diffrax.AbstractAdjoint = eqx.field(
+        static=True, default_factory=diffrax.RecursiveCheckpointAdjoint
+    )
+    dt0: float | None = eqx.field(static=True, default=None, converter=_opt_float)
+    dt: float | None = eqx.field(static=True, default=None, converter=_opt_float)
+    chunk: int | None = eqx.field(static=True, default=DEFAULT_CHUNK, converter=_opt_int)
+    progress: bool = eqx.field(static=True, default=False, converter=bool)
+
+    def __check_init__(self):
+        if not self.rtol > 0:
+            raise ValueError(f"rtol must be positive, got {self.rtol}")
+        if self.atol is not None and not self.atol > 0:
+            raise ValueError(f"atol must be positive, got {self.atol}")
+        if self.dt is not None and not self.dt > 0:
+            raise ValueError(f"dt must be positive, got {self.dt}")
+        if self.dt0 is not None and not self.dt0 > 0:
+            raise ValueError(f"dt0 must be positive, got {self.dt0}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"max_steps must be a positive integer or None, got {self.max_steps}")
+        if self.chunk is not None and self.chunk < 1:
+            raise ValueError(f"chunk must be a positive integer or None, got {self.chunk!r}")
+
+    @property
+    def atol_value(self) -> float:
+        return self.rtol if self.atol is None else self.atol
+
+    def replace(self, **changes: Any) -> SolverOptions:
+        """A copy with some fields changed (unknown names raise `TypeError`)."""
+        unknown = set(changes) - set(self.__dataclass_fields__)
+        if unknown:
+            raise TypeError(f"SolverOptions has no field {', '.join(sorted(unknown))}")
+        fields = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        fields.update(changes)
+        return SolverOptions(**fields)
+
+    def controller(self, norm=None) -> diffrax.AbstractStepSizeController:
+        """The step-size controller: `ConstantStepSize` for fixed steps, else a
+        `PIDController` with this tolerance and these coefficients (and `norm`)."""
+        if self.dt is not None:
+            return diffrax.ConstantStepSize()
+        kwargs = {} if norm is None else {"norm": norm}
+        return diffrax.PIDController(
+            rtol=self.rtol, atol=self.atol_value, pcoeff=self.pcoeff, icoeff=self.icoeff,
+            dcoeff=self.dcoeff, **kwargs,
+        )  # fmt: skip
+
+    def solve(self, term, ts, y0, args, *, event=None, norm=None):
+        """`diffrax.diffeqsolve` with these options, from `ts[0]` to `ts[-1]`, saving at the
+        sample times `ts` (a NumPy array: a compile-time constant) and at the time reached
+        (`sol.ts[1]`, `sol.ys[1]`).  The one builder of every solve.
+
+        Never throws (failures are data: the caller turns `result` into a `Status`) and
+        shows no progress meter, so the compiled solve holds no host callback and can be
+        kept in the persistent compilation cache (`_cache.py`)."""
+        saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=jnp.asarray(ts, dtype=jnp.float64)),
+                                      diffrax.SubSaveAt(t1=True)])  # fmt: skip
+        with _checks_without_callbacks():
+            return _diffeqsolve(
+                term,
+                self.solver,
+                float(ts[0]),
+                float(ts[-1]),
+                self.dt if self.dt is not None else self.dt0,
+                y0,
+                args=args,
+                saveat=saveat,
+                stepsize_controller=self.controller(norm),
+                adjoint=self.adjoint,
+                event=event,
+                max_steps=self.max_steps,
+                throw=False,
+                progress_meter=diffrax.NoProgressMeter(),
+            )
+
+
+class _Unset:
+    def __repr__(self) -> str:
+        return "<from options>"
+
+
+#: default of the keyword arguments that override `options` ("not given")
+UNSET: Any = _Unset()
+
+
+def resolve_options(options: SolverOptions | None, **overrides: Any) -> SolverOptions:
+    """`options` (default `SolverOptions()`) with the keyword arguments that were given
+    (not `UNSET`) replacing its fields."""
+    if options is None:
+        options = SolverOptions()
+    elif not isinstance(options, SolverOptions):
+        raise TypeError(f"options must be a SolverOptions, got {type(options).__name__}")
+    given = {k: v for k, v in overrides.items() if v is not UNSET}
+    if given.get("solver", 0) is None:  # `solver=None` has always meant the default
+        given["solver"] = diffrax.Tsit5()
+    if given.get("adjoint", 0) is None:
+        given["adjoint"] = diffrax.RecursiveCheckpointAdjoint()
+    return options.replace(**given) if given else options
