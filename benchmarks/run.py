@@ -83,8 +83,21 @@ GRAD_KEYS = (
 B_FULL = (1, 16, 256, 1024, 4096)
 B_QUICK = (1, 16, 256)
 NUMBA_B_FULL = (16, 256, 1024, 4096)
+
+def _worker_flags() -> str:
+    """The flags of the sweep's pinned workers (ddts_jax/_workers.py, which this measurement
+    justifies), read from the file so that this parent process never imports jax."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "ddts_jax" / "_workers.py"
+    spec = importlib.util.spec_from_file_location("_ddts_workers", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.WORKER_XLA_FLAGS
+
+
 #: flags of the pinned one-core worker processes (set before they import jax).
-PAIR_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+PAIR_XLA_FLAGS = _worker_flags()
 N_PAIR = 2  # processes in the one-process-per-core measurement
 WORKER_TIMEOUT = 1800.0  # s, any single worker wait (compile of a 4096 batch included)
 SECTIONS = ("compile", "trajectory", "batch", "baselines", "memory")

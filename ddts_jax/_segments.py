@@ -72,7 +72,7 @@ class Bar:
 
         self.t0 = t0
         self.bar = tqdm(total=round(t1 - t0, 9), unit="sim-s", desc=desc, leave=True,
-                        bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} s [{elapsed}<{remaining}]")  # fmt: skip
+                        bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} s [{elapsed}<{remaining}{postfix}]")  # fmt: skip
 
     def reached(self, t: float) -> None:
         self.bar.update(round(t - self.t0, 9) - self.bar.n)

@@ -8,6 +8,7 @@ import pytest
 
 import ddts_jax
 
+jax.config.update("jax_enable_x64", True)  # the model needs float64 (not an import side effect)
 jax.config.update("jax_numpy_rank_promotion", "allow")
 
 DATA = Path(__file__).resolve().parent / "data"  # copies of shared/params files

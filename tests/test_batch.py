@@ -13,7 +13,9 @@ import pytest
 
 import ddts_jax
 from ddts_jax import simulate_batch
-from ddts_jax._simulate import STATUS_NONFINITE, STATUS_OK, STATUS_STROKE
+from ddts_jax._status import Status
+
+STATUS_NONFINITE, STATUS_OK, STATUS_STROKE = Status.NONFINITE, Status.OK, Status.STROKE
 
 T = 0.3
 # the default tolerance keeps leg lengths within ~1e-8 m of a tight reference

@@ -2,8 +2,7 @@
 failure reporting and the Solution channels.
 
 Compile time dominates, so the horizons are short and shared: every default-tolerance run of
-the sine command over T_SHORT uses one compiled `_solve` (throw=True and throw=False compile
-separately because `throw` is static).
+the sine command over T_SHORT uses one compiled solve (`throw` is checked in Python after it).
 """
 
 from __future__ import annotations
@@ -19,7 +18,9 @@ from scipy.integrate import solve_ivp
 
 import ddts_jax
 from ddts_jax import State, StaticCommand
-from ddts_jax._simulate import STATUS_OK, STATUS_STROKE
+from ddts_jax._status import Status
+
+STATUS_OK, STATUS_STROKE = Status.OK, Status.STROKE
 
 T_SHORT = 0.3
 
@@ -360,11 +361,11 @@ def test_solution_channels(params, command, short_run):
 
 
 def test_solver_failure_reported_and_raised(params, command):
-    """A step budget too small for the horizon: status 1 with diffrax's reason, and
+    """A step budget too small for the horizon: status MAX_STEPS with its reason, and
     `SimulationError` (not an internal runtime error) when throw=True."""
     sol = ddts_jax.simulate(params, command, 0.5, max_steps=20, throw=False)
-    assert int(sol.status) == 1
-    assert "maximum number of solver steps" in sol.reason()
+    assert int(sol.status) == Status.MAX_STEPS
+    assert sol.reason() == "solver failure (max_steps reached)"
     assert 0.0 < float(sol.t_end) < 0.5
     assert np.all(np.isnan(np.asarray(sol.l_p)[~np.asarray(sol.valid)]))
     with pytest.raises(ddts_jax.SimulationError, match="solver failure.*at t = "):
@@ -386,7 +387,7 @@ def test_fixed_step_option(params, command):
 def test_field_as_own_computation_equals_vector_field(params, command, y0):
     """`simulate` evaluates the field through a cond (a separate XLA computation, for
     speed) with the plain field's derivative rule: same values, same JVP, NaN for t = NaN."""
-    from ddts_jax._simulate import _field_own_computation
+    from ddts_jax._fast_field import field_own_computation as _field_own_computation
 
     rng = np.random.default_rng(3)
     y = jax.tree.map(lambda x: x * (1 + 1e-3 * rng.standard_normal(x.shape)), y0)

@@ -17,7 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._cache import enable_compilation_cache
 from .._commands import POSE_NAMES, AbstractCommand, ExternalLoad, SineCommand
+from .._options import SolverOptions, resolve_options
 from .._params import Params
 from ._linearize import linearize, without_friction_band
 
@@ -114,8 +116,9 @@ def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> np.ndarray:
     return coef[0] + 1j * coef[1]
 
 
-def _dwell(params, command, k, amplitude, f, settle, periods, rtol, samples_per_period):
-    from .._simulate import STATUS_TEXT, simulate
+def _dwell(params, command, k, amplitude, f, settle, periods, options, samples_per_period):
+    from .._simulate import simulate
+    from .._status import Status
 
     center = jnp.asarray(command.pose(0.0))
     window = periods / float(f.min())
@@ -125,14 +128,14 @@ def _dwell(params, command, k, amplitude, f, settle, periods, rtol, samples_per_
 
     @jax.vmap
     def run(cmd):
-        sol = simulate(params, cmd, t1, rate=rate, rtol=rtol, throw=False)
+        sol = simulate(params, cmd, t1, rate=rate, throw=False, options=options)
         return sol.t, sol.pose, sol.status
 
     t, pose, status = (np.asarray(a) for a in run(cmds))
     bad = np.flatnonzero(status != 0)
     if bad.size:
         i = int(bad[0])
-        raise RuntimeError(f"dwell at {f[i]:g} Hz failed: {STATUS_TEXT[int(status[i])]}")
+        raise RuntimeError(f"dwell at {f[i]:g} Hz failed: {Status.text(status[i])}")
     out = np.zeros((f.size, 6), dtype=complex)
     for i, fi in enumerate(f):
         n_per = max(periods, int(np.floor(window * fi)))
@@ -154,6 +157,7 @@ def frequency_response(
     periods: int = 4,
     rtol: float = 1e-8,
     samples_per_period: float = 20.0,
+    options: SolverOptions | None = None,
 ) -> Bode:
     """Response of the table pose to a sine command on `axis` about the pose of `command` at
     t = 0 (its external load is not applied).
@@ -176,7 +180,8 @@ def frequency_response(
     if method == "linear":
         resp = _linear(params, command, k, f, True)
     elif method == "dwell":
-        resp = _dwell(params, command, k, float(amplitude), f, settle, periods, rtol,
+        opts = resolve_options(options, rtol=rtol, progress=False)
+        resp = _dwell(params, command, k, float(amplitude), f, settle, periods, opts,
                       samples_per_period)  # fmt: skip
     else:
         raise ValueError(f"unknown method {method!r}; use 'linear' or 'dwell'")

@@ -20,8 +20,10 @@ import numpy as np
 import optax
 import optimistix as optx
 
+from .._cache import enable_compilation_cache
 from .._commands import AbstractCommand
 from .._errors import InputError, ParameterError
+from .._options import SolverOptions
 from .._params import Params, set_value, validate_params
 from ._logs import Log, column_group
 from ._loss import (
@@ -167,12 +169,13 @@ def identify(
     spread: float = 0.2,
     seed: int = 0,
     learning_rate: float = 0.02,
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
-    sim_rtol: float = 1e-6,
+    fit_rtol: float = 1e-8,
+    fit_atol: float = 1e-10,
+    options: SolverOptions | None = None,
     skip: float = 0.0,
     noise_known: bool = False,
     progress: Callable[[int, float, str], None] | None = None,
+    **removed,
 ) -> IdentifyResult:
     """Fit `keys` of `params` so that simulations reproduce the logs.
 
@@ -190,8 +193,9 @@ def identify(
       schedule from `learning_rate`); `max_iter` iterations at most.
     - `starts`: number of initial guesses solved together under `vmap` (the first is
       `params`, the others log-normally perturbed by `spread`, with `seed`).
-    - `rtol`, `atol`: optimiser termination (Cauchy test on theta and the residual).
-    - `sim_rtol`: the solver tolerance of the simulations.
+    - `fit_rtol`, `fit_atol`: optimiser termination (Cauchy test on theta and the residual).
+    - `options`: the `SolverOptions` of the simulations (default `SolverOptions()`:
+      Tsit5, rtol 1e-6); e.g. `options=SolverOptions(rtol=1e-8)`.
     - `skip`: seconds at the start of each log left out of the loss.
     - `noise_known`: the sigmas are the true noise levels: covariance (J^T J)^-1 (the
       Cramer-Rao bound at the optimum) instead of (J^T J)^-1 RSS / (N - p).
@@ -200,6 +204,10 @@ def identify(
     **Returns:** an `IdentifyResult`.  Raises `InputError` for bad keys, channels, bounds,
     sigmas or options.
     """
+    if removed:
+        raise TypeError(_removed_message(removed))
+    enable_compilation_cache()
+    rtol, atol = fit_rtol, fit_atol
     if optimizer not in OPTIMIZERS:
         raise InputError(f"--optimizer {optimizer!r}: use one of {', '.join(OPTIMIZERS)}")
     if max_iter < 1:
@@ -209,7 +217,7 @@ def identify(
     t_start = time.perf_counter()
     problem, info = build_problem(logs, params, keys, channels=channels, sigma=sigma,
                                   bounds=bounds, commands=commands, skip=skip,
-                                  rtol=sim_rtol)  # fmt: skip
+                                  options=options)  # fmt: skip
     v0 = initial_values(problem)
     theta0 = np.asarray(to_theta(problem, v0))
     rng = np.random.default_rng(seed)
@@ -256,6 +264,19 @@ def identify(
         params=fitted, theta=theta, theta0=theta0, jacobian=J, residual=r,
         optimizer=optimizer, info=info,
     )  # fmt: skip
+
+
+_RENAMED = {
+    "rtol": "fit_rtol (the optimiser's tolerance)",
+    "atol": "fit_atol (the optimiser's tolerance)",
+    "sim_rtol": "options=SolverOptions(rtol=...) (the solver's tolerance)",
+}
+
+
+def _removed_message(removed: Mapping) -> str:
+    parts = [f"{k}= is now {_RENAMED[k]}" if k in _RENAMED else f"unexpected argument {k}="
+             for k in removed]  # fmt: skip
+    return "identify: " + "; ".join(parts)
 
 
 def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, patience=4):

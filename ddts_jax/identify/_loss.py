@@ -27,6 +27,7 @@ from jaxtyping import Array, Float
 
 from .._commands import AbstractCommand
 from .._errors import InputError
+from .._options import UNSET, SolverOptions, resolve_options
 from .._params import Params, get_value, numeric_keys, set_value
 from .._simulate import simulate
 from ._logs import CHANNEL_GROUPS, DEFAULT_CHANNELS, Log, column_group, estimate_sigma
@@ -68,8 +69,7 @@ class Problem(eqx.Module):
     scale: Float[Array, " p"]  # scale of "linear" keys
     keys: tuple[str, ...] = eqx.field(static=True)
     kinds: tuple[str, ...] = eqx.field(static=True)  # "log" | "linear" | "bounded" | "logbounded"
-    rtol: float = eqx.field(static=True, default=1e-6)
-    max_steps: int = eqx.field(static=True, default=100_000)
+    options: SolverOptions = eqx.field(default_factory=SolverOptions)  # the simulations' solver
 
 
 # --- transforms ----------------------------------------------------------------------------
@@ -134,8 +134,7 @@ def predict(problem: Problem, theta, *, forward: bool = False) -> tuple[Array, .
     for log in problem.logs:
         sol = simulate(
             params, log.command, log.t1, t0=log.t0, rate=log.rate, throw=False,
-            rtol=problem.rtol, max_steps=problem.max_steps,
-            adjoint=diffrax.ForwardMode() if forward else None,
+            options=problem.options, adjoint=diffrax.ForwardMode() if forward else UNSET,
         )  # fmt: skip
         cols = [getattr(sol, _GROUP_FIELD[g])[:, i] for g, i in log.picks]
         sim = jnp.stack(cols, axis=1)
@@ -231,11 +230,15 @@ def build_problem(
     bounds: Mapping[str, tuple[float, float]] | None = None,
     commands: Sequence[AbstractCommand | None] | None = None,
     skip: float = 0.0,
-    rtol: float = 1e-6,
-    max_steps: int = 100_000,
+    options: SolverOptions | None = None,
+    rtol: float = UNSET,
+    max_steps: int | None = UNSET,
 ) -> tuple[Problem, dict]:
     """Assemble a `Problem`; returns it and a host-side description (sigma per column of each
-    log, mask counts).  Raises `InputError` for bad keys, channels, bounds or sigmas."""
+    log, mask counts).  `options` (`SolverOptions`; `rtol`, `max_steps` override its fields)
+    configure the simulations.  Raises `InputError` for bad keys, channels, bounds or
+    sigmas."""
+    options = resolve_options(options, rtol=rtol, max_steps=max_steps, progress=False)
     keys = tuple(keys)
     if not keys:
         raise InputError("--fit: no parameter keys given")
@@ -316,8 +319,7 @@ def build_problem(
                              "masked": int(np.sum(weight == 0))})  # fmt: skip
     problem = Problem(
         params=params, logs=tuple(datas), lo=jnp.asarray(lo), hi=jnp.asarray(hi),
-        scale=jnp.asarray(scale), keys=keys, kinds=tuple(kinds), rtol=float(rtol),
-        max_steps=int(max_steps),
+        scale=jnp.asarray(scale), keys=keys, kinds=tuple(kinds), options=options,
     )  # fmt: skip
     return problem, info
 

@@ -10,35 +10,22 @@ chunk function once and reuses it for all its chunks.
 from __future__ import annotations
 
 import logging
-import os
 from collections.abc import Iterator, Sequence
 from typing import Any
 
+from .._cache import compilation_cache_dir, enable_compilation_cache
+from .._workers import WORKER_XLA_FLAGS, available_cores, init_worker
 from ._chunk import run_chunk_task, runner_for
 from ._spec import SweepError
 
 ENGINES = ("local", "dask")
-#: one XLA thread per worker process when several share the cores (see benchmarks/run.py).
-WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 SCHEDULER_TIMEOUT = 5.0  # s to reach an existing Dask scheduler
 
 
-def _init_worker(xla_flags: str, counter=None, cores: Sequence[int] = ()) -> None:
-    """Before JAX starts in a spawned worker: one XLA thread, and (when there are at least
-    as many cores as workers) the worker pinned to a core of its own.  XLA's CPU runtime
-    sizes its thread pool by the cores it may use and hands work between those threads
-    inside every solver step; two pinned single-thread processes measured up to 3x the
-    throughput of one process using every core (benchmarks/README.md)."""
-    if xla_flags:
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + xla_flags).strip()
-    if counter is not None and cores:
-        with counter.get_lock():
-            k = counter.value
-            counter.value += 1
-        try:
-            os.sched_setaffinity(0, {cores[k % len(cores)]})
-        except (AttributeError, OSError):  # not Linux, or not allowed: run unpinned
-            pass
+def _cache_dir() -> str | None:
+    """The compilation cache folder the workers share (this process's)."""
+    enable_compilation_cache()
+    return compilation_cache_dir()
 
 
 class InProcess:
@@ -71,24 +58,22 @@ class ProcessPool:
         from concurrent.futures import ProcessPoolExecutor
 
         ctx = multiprocessing.get_context("spawn")
-        try:
-            cores = sorted(os.sched_getaffinity(0))
-        except AttributeError:  # not Linux
-            cores = []
-        pin = len(cores) >= self.workers
+        cores = available_cores()
+        pin = len(cores) >= self.workers  # one XLA thread and a core each (`_workers.py`)
+        self.cache_dir = _cache_dir()
         self.pool = ProcessPoolExecutor(
             max_workers=self.workers,
             mp_context=ctx,
-            initializer=_init_worker,
+            initializer=init_worker,
             initargs=(WORKER_XLA_FLAGS, ctx.Value("i", 0) if pin else None,
-                      tuple(cores) if pin else ()),
+                      tuple(cores) if pin else (), self.cache_dir),
         )  # fmt: skip
 
     def map(self, pending):
         from concurrent.futures import as_completed
 
-        futures = {self.pool.submit(run_chunk_task, self.key, self.spec_bytes, i): i
-                   for i in pending}  # fmt: skip
+        futures = {self.pool.submit(run_chunk_task, self.key, self.spec_bytes, i,
+                                    self.cache_dir): i for i in pending}  # fmt: skip
         for fut in as_completed(futures):
             yield futures[fut], fut.result()
 
@@ -111,6 +96,7 @@ class Dask:
         except ImportError:
             raise SweepError("--engine dask needs dask.distributed: pip install "
                              "'ddts-jax[dask]'") from None  # fmt: skip
+        self.cache_dir = _cache_dir()  # shared by workers on this machine
         if self.scheduler is not None:
             try:
                 self.client = Client(self.scheduler, timeout=SCHEDULER_TIMEOUT)
@@ -131,7 +117,8 @@ class Dask:
 
         futures = {}
         for i in pending:
-            fut = self.client.submit(run_chunk_task, self.key, self.spec_bytes, i, pure=False,
+            fut = self.client.submit(run_chunk_task, self.key, self.spec_bytes, i,
+                                     self.cache_dir, pure=False,
                                      key=f"ddts-sweep-{self.key}-{i}")  # fmt: skip
             futures[fut.key] = (i, fut)
         for fut in as_completed([f for _, f in futures.values()]):

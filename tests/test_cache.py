@@ -1,0 +1,139 @@
+"""The persistent compilation cache: a second process loads the compiled `simulate`,
+`simulate_batch`, `initial_state`, identification Jacobian and sweep chunk instead of
+compiling them (no computation refused for host callbacks), and the results are the same
+bits with and without the cache.
+
+Each run is a fresh Python process (`CHILD` below) with `DDTS_CACHE_DIR` set; JAX's own
+cache log says what was written, refused and hit.  Short horizons (0.05 s) and B = 2.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CHILD = r'''
+import json, logging, sys
+import numpy as np
+
+records = []
+
+
+class Grab(logging.Handler):
+    def emit(self, record):
+        records.append(record.getMessage())
+
+
+for name in ("jax._src.compiler", "jax._src.compilation_cache"):
+    lg = logging.getLogger(name)
+    lg.setLevel(logging.DEBUG)
+    lg.addHandler(Grab())
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import ddts_jax as ddts
+
+out_path, which = sys.argv[1], sys.argv[2].split(",")
+params, command = ddts.load_params(), ddts.load_command()
+T = 0.05
+results = {}
+if "initial_state" in which:
+    results["initial_state"] = np.asarray(ddts.initial_state(params, command).to_flat())
+if "simulate" in which:
+    sol = ddts.simulate(params, command, T)
+    results["simulate"] = np.asarray(sol.state.to_flat())
+    if "jacobian" in which:  # a log of this run, fitted at the truth
+        from ddts_jax.identify import load_log
+        from ddts_jax.identify._loss import build_problem, residuals_and_jacobian
+        from ddts_jax.io import results_table, write_table
+        import equinox as eqx
+
+        cols, data = results_table(sol)
+        write_table(sys.argv[3], cols, data)
+        problem, _ = build_problem([load_log(sys.argv[3])], params, ["hydraulics.beta_e"],
+                                   channels=["l_p"], sigma={"l_p": 1e-5})
+        theta = jax.numpy.log(jax.numpy.asarray([float(params.hydraulics.beta_e)]))
+        r, J = eqx.filter_jit(residuals_and_jacobian)(theta, problem)
+        results["jacobian"] = np.asarray(J)
+if "simulate_batch" in which:
+    ps = jax.vmap(lambda b: ddts.set_value(params, "hydraulics.beta_e", b))(
+        jax.numpy.asarray([6e8, 8e8]))
+    results["simulate_batch"] = np.asarray(ddts.simulate_batch(ps, command, T).state.to_flat())
+if "sweep" in which:
+    from ddts_jax.sweep._chunk import ChunkRunner
+
+    spec = ddts.SweepSpec(params, command, T, {"hydraulics.beta_e": "uniform:6e8:8e8"}, n=2,
+                          chunk=2, settle=0.0)
+    results["sweep"] = ChunkRunner(spec).run(0)["metrics"]
+np.savez(out_path, **results)
+print(json.dumps({
+    "hits": [m.split("'")[1] for m in records if m.startswith("Persistent compilation cache hit")],
+    "written": [m.split()[1] for m in records if m.startswith("Writing ")],
+    "refused": [m for m in records if "host callbacks" in m],
+    "cache_dir": ddts._cache.compilation_cache_dir(),
+}))
+'''
+
+#: the compiled computation of each entry point (jit names, as in JAX's cache log)
+COMPUTATIONS = {
+    "initial_state": "jit__initial_state_jit",
+    "simulate": "jit__simulate_whole",
+    "jacobian": "jit_residuals_and_jacobian",
+    "simulate_batch": "jit__batch_whole",
+    "sweep": "jit_body",
+}
+WHICH = ",".join(COMPUTATIONS)
+
+
+def _run(tmp_path, name, cache_dir, which=WHICH):
+    env = dict(os.environ, DDTS_CACHE_DIR=str(cache_dir), PYTHONPATH=str(ROOT))
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    out = tmp_path / f"{name}.npz"
+    proc = subprocess.run([sys.executable, "-c", CHILD, str(out), which, str(tmp_path / "log.csv")],
+                          env=env, capture_output=True, text=True, timeout=1800)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    return report, dict(np.load(out))
+
+
+@pytest.mark.slow
+def test_second_process_hits_the_cache_with_the_same_results(tmp_path):
+    cache = tmp_path / "cache"
+    first, res1 = _run(tmp_path, "first", cache)
+    second, res2 = _run(tmp_path, "second", cache)
+    print("first: written", first["written"], "\nsecond: hits", second["hits"])
+    assert first["cache_dir"] == str(cache)
+    assert first["refused"] == [] and second["refused"] == [], (first["refused"], second["refused"])
+    for entry, jit_name in COMPUTATIONS.items():
+        assert jit_name in first["written"], (entry, first["written"])
+        assert jit_name in second["hits"], (entry, second["hits"])
+    assert first["hits"] == []
+    # loaded executables compute the same bits as freshly compiled ones
+    for key in COMPUTATIONS:
+        np.testing.assert_array_equal(res1[key], res2[key], err_msg=key)
+    # and the same as a process without any cache
+    off, res0 = _run(tmp_path, "off", "", which="simulate")
+    assert off["cache_dir"] is None and off["hits"] == [] and off["written"] == []
+    np.testing.assert_array_equal(res0["simulate"], res1["simulate"])
+
+
+def test_cache_is_not_enabled_over_a_users_own_folder(tmp_path):
+    code = ("import jax; jax.config.update('jax_compilation_cache_dir', %r)\n"
+            "from ddts_jax._cache import enable_compilation_cache, compilation_cache_dir\n"
+            "enable_compilation_cache(); enable_compilation_cache()\n"
+            "print(compilation_cache_dir(), jax.config.jax_persistent_cache_min_compile_time_secs)"
+            % str(tmp_path / "mine"))  # fmt: skip
+    env = dict(os.environ, DDTS_CACHE_DIR=str(tmp_path / "ours"), PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=300).stdout.split()  # fmt: skip
+    assert out == [str(tmp_path / "mine"), "1.0"]  # the user's folder and JAX's threshold
+    assert not (tmp_path / "ours").exists()
