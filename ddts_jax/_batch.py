@@ -201,7 +201,8 @@ def _batch_segments(params, command, batched_command, y0, ts, rate, options) -> 
             seg = jax.device_get(_batch_segment_jit(params, command, batched_command, Y,
                                                     jnp.asarray(ts[a]), rel, options))  # fmt: skip
             stats = seg["stats"] if stats is None else {
-                key: stats[key] + seg["stats"][key] for key in STATS_KEYS}  # fmt: skip
+                key: (stats[key] + seg["stats"][key]).astype(seg["stats"][key].dtype)
+                for key in STATS_KEYS}  # fmt: skip
             cut = 0 if k == 0 else 1
             pieces.append((seg["yh"][:, cut:], seg["valid"][:, cut:],
                            tuple(x[:, cut:] for x in seg["outputs"])))  # fmt: skip

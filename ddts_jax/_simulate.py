@@ -215,6 +215,7 @@ def _simulate_segments(params, command, y0, ts, rate, options) -> Solution:
             bar.reached(t_end)
     finally:
         bar.close(failed=status != Status.OK)
+    stats = {k: np.asarray(v, dtype=np.asarray(seg.stats[k]).dtype) for k, v in stats.items()}
     return _assemble(ts, pieces, status, t_end, stats)
 
 
@@ -240,7 +241,7 @@ def _assemble(ts, pieces, status, t_end, stats) -> Solution:
     return _solution(jnp.asarray(ts), from_scaled(jnp.asarray(yh)),
                      tuple(jnp.asarray(x) for x in outputs), jnp.asarray(valid),
                      jnp.asarray(status, jnp.int32), jnp.asarray(t_end, jnp.float64),
-                     {k: jnp.asarray(v, jnp.int32) for k, v in stats.items()})  # fmt: skip
+                     {k: jnp.asarray(v) for k, v in stats.items()})  # fmt: skip
 
 
 def _solution(ts, ys: State, outputs, valid, status, t_end, stats) -> Solution:

@@ -89,7 +89,7 @@ COMPUTATIONS = {
     "simulate": "jit__simulate_whole",
     "jacobian": "jit_residuals_and_jacobian",
     "simulate_batch": "jit__batch_whole",
-    "sweep": "jit_body",
+    "sweep": "jit_sweep_chunk",
 }
 WHICH = ",".join(COMPUTATIONS)
 

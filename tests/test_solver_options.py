@@ -124,7 +124,11 @@ def test_batch_progress_segments_agree(params, command, few_segments, capsys):
     seg = ddts_jax.simulate_batch(ps, command, T, progress=True)
     assert "ddts simulate_batch" in capsys.readouterr().err
     np.testing.assert_array_equal(np.asarray(seg.status), [Status.OK] * 2)
-    assert np.abs(np.asarray(seg.l_p - one.l_p)).max() < 1e-8
+    # to the solver's accuracy (1.4e-8 m at rtol 1e-6, docs/model.md section 8); the
+    # shared step of a batch restarts as the worst member's
+    assert np.abs(np.asarray(seg.l_p - one.l_p)).max() < 5e-8
+    for k in one.stats:
+        assert seg.stats[k].dtype == one.stats[k].dtype
 
 
 def test_equilibrium_failure_is_a_status(params, command):

@@ -147,7 +147,11 @@ def _chunk_function(spec: SweepSpec):
         return jax.vmap(lambda p, s, j: finish(s, metrics_of(p, s), j))(ps, sol, jac)
 
     body = shared if spec.shared_step else jax.vmap(one, in_axes=(None, None, 0))
-    fn = _COMPILED[ck] = eqx.filter_jit(body)
+
+    def sweep_chunk(params, command, values):  # (the name of the compiled computation)
+        return body(params, command, values)
+
+    fn = _COMPILED[ck] = eqx.filter_jit(sweep_chunk)
     return fn
 
 
