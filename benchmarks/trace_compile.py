@@ -110,8 +110,13 @@ wall = time.perf_counter() - t
 big = {k: v for k, v in per.items() if v["compile_s"] + v["trace_s"] > 0.05}
 hits = [m.split("'")[1] for m in records if m.startswith("Persistent compilation cache hit")]
 refused = sorted({m.split("'")[1] for m in records if "host callbacks" in m})
+def module(k):  # monitoring says 'jit(f)', the cache log 'jit_f'
+    return k.replace("jit(", "jit_").rstrip(")")
+
+
 print(json.dumps({"first_call_s": wall, "computations": {
-    k: dict(v, cache_hit=k in hits, refused_host_callbacks=k in refused) for k, v in big.items()},
+    k: dict(v, cache_hit=module(k) in hits, refused_host_callbacks=module(k) in refused)
+    for k, v in big.items()}, "refused": refused, "hits": hits,
     "n_jitted": len(per), "trace_s": sum(v["trace_s"] for v in per.values()),
     "lower_s": sum(v["lower_s"] for v in per.values()),
     "compile_s": sum(v["compile_s"] for v in per.values())}))

@@ -82,6 +82,41 @@ def _initial_state_jit(params, command, t0, mode):
     return jax.tree.map(lambda x: jnp.where(ok, x, jnp.nan), y0), ok
 
 
+def _pose_residual(pose, inputs):
+    """K_f (l_c - l_p) - Q0 / K_g per leg at rest at `pose` (zero at the equilibrium)."""
+    params, command, t0 = inputs
+    servo, hyd = params.servo, params.hydraulics
+    l_c = actuator_lengths(params, command.pose(t0))
+    l_p, p1 = static_pressures(params, command, pose, t0)
+    return servo.K_f * (l_c - l_p) - 2.0 * (hyd.K_c + hyd.C_p) * p1 / servo.K_g
+
+
+@eqx.filter_custom_jvp
+def _equilibrium_pose(inputs):
+    """(pose, converged) of the equilibrium: Newton's method (optimistix), not throwing.
+
+    Differentiated by the implicit function theorem written here (a 6x6 `jnp.linalg.solve`)
+    rather than optimistix's, whose linear solve throws (an `eqx.error_if`, a host callback
+    in every derivative, which keeps the compiled computation out of the persistent cache)."""
+    params, command, t0 = inputs
+    sol = optx.root_find(_pose_residual, optx.Newton(rtol=1e-13, atol=1e-13),
+                         command.pose(t0), args=inputs, max_steps=64, throw=False)  # fmt: skip
+    pose = sol.value
+    return pose, (sol.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(pose))
+
+
+@_equilibrium_pose.def_jvp
+def _equilibrium_pose_jvp(primals, tangents):
+    (inputs,), (t_inputs,) = primals, tangents
+    pose, ok = _equilibrium_pose(inputs)
+    # residual(pose(p), p) = 0  =>  dpose = -(d residual / d pose)^-1 (d residual / d p) dp
+    _, r_dot = eqx.filter_jvp(lambda i: _pose_residual(pose, i), (inputs,), (t_inputs,))
+    if r_dot is None:  # no tangent reaches the residual (e.g. only beta_e varies)
+        return (pose, ok), (jnp.zeros_like(pose), None)
+    jac = jax.jacfwd(_pose_residual)(pose, inputs)
+    return (pose, ok), (-jnp.linalg.solve(jac, r_dot), None)
+
+
 def equilibrium(
     params: Params,
     command: AbstractCommand,
@@ -95,19 +130,11 @@ def equilibrium(
     pose_c = command.pose(t0)
     servo, hyd = params.servo, params.hydraulics
     leak = 2.0 * (hyd.K_c + hyd.C_p)
+    if mode not in ("equilibrium", "command_pose"):
+        raise ValueError(f"mode must be 'equilibrium' or 'command_pose', got {mode!r}")
 
     if mode == "equilibrium":
-        l_c = actuator_lengths(params, pose_c)
-
-        def residual(pose, _):
-            l_p, p1 = static_pressures(params, command, pose, t0)
-            return servo.K_f * (l_c - l_p) - leak * p1 / servo.K_g
-
-        sol = optx.root_find(
-            residual, optx.Newton(rtol=1e-13, atol=1e-13), pose_c, max_steps=64, throw=False
-        )
-        pose = sol.value
-        ok = (sol.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(pose))
+        pose, ok = _equilibrium_pose((params, command, t0))
     elif mode == "command_pose":
         pose = pose_c
         ok = jnp.asarray(True)

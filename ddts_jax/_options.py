@@ -33,13 +33,19 @@ DEFAULT_CHUNK = 64
 # be increasing", "must lie between t0 and t1"); inside a jitted function those checks are
 # on traced values and become host callbacks.  Our sample times are built and checked in
 # Python (`_simulate.check_grid`), so while *tracing* our solves the checks use equinox's
-# "nan" mode (no callback) instead of "raise".  We call the function beneath diffrax's own
-# `filter_jit` wrapper so that no trace made in another mode is reused.
+# "nan" mode (no callback) instead of "raise".  The same holds for the linear solve in the
+# derivative of diffrax's event root find (lineax throws by default), which is traced when
+# our compiled functions differentiate a solve (identification, sweep gradients): those
+# functions trace their bodies under `without_host_callbacks()` too.  We call the function
+# beneath diffrax's own `filter_jit` wrapper so that no trace made in another mode is
+# reused.
 _mode_lock = threading.RLock()
 
 
 @contextlib.contextmanager
-def _checks_without_callbacks():
+def without_host_callbacks():
+    """While tracing inside this block, `eqx.error_if` checks on traced values give NaN
+    instead of raising through a host callback (equinox's "nan" mode)."""
     from equinox import _errors
 
     with _mode_lock:
@@ -155,7 +161,7 @@ class SolverOptions(eqx.Module):
         kept in the persistent compilation cache (`_cache.py`)."""
         saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=jnp.asarray(ts, dtype=jnp.float64)),
                                       diffrax.SubSaveAt(t1=True)])  # fmt: skip
-        with _checks_without_callbacks():
+        with without_host_callbacks():
             return _diffeqsolve(
                 term,
                 self.solver,

@@ -23,7 +23,7 @@ import optimistix as optx
 from .._cache import enable_compilation_cache
 from .._commands import AbstractCommand
 from .._errors import InputError, ParameterError
-from .._options import SolverOptions
+from .._options import SolverOptions, without_host_callbacks
 from .._params import Params, set_value, validate_params
 from ._logs import Log, column_group
 from ._loss import (
@@ -127,7 +127,8 @@ def _lm_init(solver, ys, problem, n_res: int):
     def one(y):
         return solver.init(_fn, y, problem, _OPTIONS, f_struct, None, _TAGS)
 
-    return eqx.filter_vmap(one)(ys)
+    with without_host_callbacks():
+        return eqx.filter_vmap(one)(ys)
 
 
 @eqx.filter_jit
@@ -144,7 +145,8 @@ def _lm_step(solver, ys, states, done, problem):
         res = state_out.f_info.residual
         return y_out, state_out, finished | term, result, 0.5 * jnp.sum(res**2)
 
-    return eqx.filter_vmap(one)(ys, states, done)
+    with without_host_callbacks():
+        return eqx.filter_vmap(one)(ys, states, done)
 
 
 def _jacobian_of(state):
@@ -327,7 +329,8 @@ def _loss_grad_rev(theta, problem):
         r = residuals_plain(th, problem)
         return 0.5 * jnp.sum(r**2)
 
-    return jax.value_and_grad(loss)(theta)
+    with without_host_callbacks():
+        return jax.value_and_grad(loss)(theta)
 
 
 def _run_adam(problem, ys, max_iter, learning_rate, rtol, progress):

@@ -27,7 +27,7 @@ from jaxtyping import Array, Float
 
 from .._commands import AbstractCommand
 from .._errors import InputError
-from .._options import UNSET, SolverOptions, resolve_options
+from .._options import UNSET, SolverOptions, resolve_options, without_host_callbacks
 from .._params import Params, get_value, numeric_keys, set_value
 from .._simulate import simulate
 from ._logs import CHANNEL_GROUPS, DEFAULT_CHANNELS, Log, column_group, estimate_sigma
@@ -162,7 +162,8 @@ def residuals_and_jacobian(theta, problem: Problem) -> tuple[Array, Array]:
     """The residual vector (N,) and its Jacobian (N, p) by forward mode through the solve."""
     f = lambda th: _residuals_of(problem, predict(problem, th, forward=True))  # noqa: E731
     basis = jnp.eye(theta.size, dtype=theta.dtype)
-    r, jt = jax.vmap(lambda v: jax.jvp(f, (theta,), (v,)))(basis)
+    with without_host_callbacks():  # (the derivative of the event root find: `_options.py`)
+        r, jt = jax.vmap(lambda v: jax.jvp(f, (theta,), (v,)))(basis)
     return r[0], jt.T
 
 

@@ -26,7 +26,7 @@ import numpy as np
 from .._batch import simulate_batch
 from .._cache import enable_compilation_cache
 from .._errors import ParameterError
-from .._options import SolverOptions
+from .._options import SolverOptions, without_host_callbacks
 from .._params import set_value, validate_params
 from .._simulate import simulate
 from .._status import Status
@@ -149,7 +149,8 @@ def _chunk_function(spec: SweepSpec):
     body = shared if spec.shared_step else jax.vmap(one, in_axes=(None, None, 0))
 
     def sweep_chunk(params, command, values):  # (the name of the compiled computation)
-        return body(params, command, values)
+        with without_host_callbacks():  # (derivatives of the solve: `_options.py`)
+            return body(params, command, values)
 
     fn = _COMPILED[ck] = eqx.filter_jit(sweep_chunk)
     return fn
