@@ -153,15 +153,16 @@ def main() -> None:
             cold = run_child(args.src, which, d / "cache", d)
             warm = run_child(args.src, which, d / "cache", d)
         result["entries"][which] = {"cold": cold, "warm": warm}
-        print(which, json.dumps({k: (v.get("first_call_s"), v.get("compile_s"))
-                                 for k, v in result["entries"][which].items()}), flush=True)  # fmt: skip
+        summary = {k: (v.get("first_call_s"), v.get("compile_s"))
+                   for k, v in result["entries"][which].items()}  # fmt: skip
+        print(which, json.dumps(summary), flush=True)
     result["load_average_end"] = os.getloadavg()
     data = json.loads(args.out.read_text()) if args.out.exists() else {}
     data.update({
         "what": "per entry point, in a fresh process: first-call wall s, and per jitted "
                 "computation trace_s (to jaxpr), lower_s (to StableHLO), compile_s (XLA "
                 "compile, or cache load when cache_hit); cold = empty cache folder, warm = the "
-                "next process with the same folder; T1 = %g s" % T1,
+                f"next process with the same folder; T1 = {T1:g} s",
         "machine": {"cpu": platform.processor() or platform.machine(),
                     "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                     else os.cpu_count(), "python": platform.python_version()},

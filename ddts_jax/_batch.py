@@ -36,8 +36,8 @@ from ._params import Params
 from ._simulate import (
     STATS_KEYS,
     Solution,
-    _start,
     _solution,
+    _start,
     _traced,
     channels,
     check_grid,
@@ -155,8 +155,9 @@ def _batch_segment(params, command, batched_command: bool, Y0, t_start, rel: tup
 
 def _batch_start(params, command, batched_command, y0, t0):
     cax = 0 if batched_command else None
-    y0, status0 = jax.vmap(lambda p, c, y: _start(p, c, y, t0),
-                           in_axes=(0, cax, None if y0 is None else 0))(params, command, y0)  # fmt: skip
+    yax = None if y0 is None else 0
+    y0, status0 = jax.vmap(lambda p, c, y: _start(p, c, y, t0), in_axes=(0, cax, yax))(
+        params, command, y0)
     B = status0.shape[0]
     return jnp.concatenate([to_scaled(y0), jnp.zeros((B, 1))], axis=-1), status0
 
@@ -208,10 +209,12 @@ def _batch_segments(params, command, batched_command, y0, ts, rate, options) -> 
                            tuple(x[:, cut:] for x in seg["outputs"])))  # fmt: skip
             t_start, Y = float(ts[a]), seg["Y_end"]
             solver = seg["status"][seg["tau_death"] >= seg["tau_reached"]]
-            over = options.max_steps is not None and int(np.max(stats["num_steps"])) > options.max_steps
+            budget = options.max_steps
+            over = budget is not None and int(np.max(stats["num_steps"])) > budget
             if over:  # the step budget is checked at segment ends
-                seg["status"] = np.where(seg["status"] == Status.OK, Status.MAX_STEPS, seg["status"])
-            if over or np.any((solver != Status.OK)) or np.all(status0 != Status.OK):
+                ok = seg["status"] == Status.OK
+                seg["status"] = np.where(ok, Status.MAX_STEPS, seg["status"])
+            if over or np.any(solver != Status.OK) or np.all(status0 != Status.OK):
                 solver_failed = True
                 break
             bar.reached(float(ts[b]))
@@ -287,14 +290,15 @@ def simulate_batch(
     the step control, not by a root finder, so `t_end` is accurate to about `atol`
     seconds rather than to round-off.  No `throw`: read `Solution.status`.
     """
-    if chunk is not UNSET and chunk is not None and (isinstance(chunk, bool)
-                                                     or not isinstance(chunk, int) or chunk < 1):  # fmt: skip
+    bad_chunk = isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1
+    if chunk is not UNSET and chunk is not None and bad_chunk:
         raise ValueError(f"chunk must be a positive integer or None, got {chunk!r}")
     options = resolve_options(options, rtol=rtol, atol=atol, solver=solver,
                               max_steps=max_steps, adjoint=adjoint, progress=progress,
                               dt0=dt0, chunk=chunk)  # fmt: skip
     if options.dt is not None:
-        raise ValueError("simulate_batch: fixed steps (dt) are not supported; use jax.vmap(simulate)")
+        raise ValueError("simulate_batch: fixed steps (dt) are not supported; "
+                         "use jax.vmap(simulate)")
     ts = check_grid(t0, t1, rate)
     B = _batch_size(params)
     if y0 is not None:

@@ -19,7 +19,6 @@ from typing import Any
 
 import diffrax
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 
 __all__ = ["DEFAULT_MAX_STEPS", "SolverOptions", "resolve_options"]

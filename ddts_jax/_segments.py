@@ -71,8 +71,9 @@ class Bar:
         from tqdm import tqdm
 
         self.t0 = t0
+        fmt = "{l_bar}{bar}| {n:.3g}/{total:.3g} s [{elapsed}<{remaining}{postfix}]"
         self.bar = tqdm(total=round(t1 - t0, 9), unit="sim-s", desc=desc, leave=True,
-                        bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} s [{elapsed}<{remaining}{postfix}]")  # fmt: skip
+                        bar_format=fmt)  # fmt: skip
 
     def reached(self, t: float) -> None:
         self.bar.update(round(t - self.t0, 9) - self.bar.n)

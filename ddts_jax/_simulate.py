@@ -102,9 +102,9 @@ def start_status(params, y0: State, ok) -> Array:
     outside its stroke: a diffrax event fires on a sign change only) or OK."""
     finite = jnp.all(jnp.isfinite(y0.to_flat()))
     outside = ~(stroke_margin(params, y0) > 0.0)
-    return jnp.where(~ok, Status.INVALID_PARAMS,
-                     jnp.where(~finite, Status.NONFINITE,
-                               jnp.where(outside, Status.STROKE, Status.OK))).astype(jnp.int32)  # fmt: skip
+    status = jnp.where(outside, Status.STROKE, Status.OK)
+    status = jnp.where(finite, status, Status.NONFINITE)
+    return jnp.where(ok, status, Status.INVALID_PARAMS).astype(jnp.int32)
 
 
 def _start(params, command, y0, t0):
@@ -339,8 +339,9 @@ def simulate(
         return sol
     if _traced(sol.status) or np.ndim(sol.status) != 0:
         failed = jnp.any(sol.status != Status.OK)
-        return eqx.error_if(sol, failed, "ddts_jax.simulate: simulation failed (see Status); "
-                            "pass throw=False and read Solution.status / Solution.t_end")  # fmt: skip
+        msg = ("ddts_jax.simulate: simulation failed (see Status); pass throw=False and read "
+               "Solution.status / Solution.t_end")
+        return eqx.error_if(sol, failed, msg)
     if int(sol.status) != Status.OK:
         raise SimulationError(sol.reason(), float(sol.t_end))
     return sol

@@ -127,11 +127,12 @@ def test_second_process_hits_the_cache_with_the_same_results(tmp_path):
 
 
 def test_cache_is_not_enabled_over_a_users_own_folder(tmp_path):
-    code = ("import jax; jax.config.update('jax_compilation_cache_dir', %r)\n"
+    mine = str(tmp_path / "mine")
+    code = (f"import jax; jax.config.update('jax_compilation_cache_dir', {mine!r})\n"
             "from ddts_jax._cache import enable_compilation_cache, compilation_cache_dir\n"
             "enable_compilation_cache(); enable_compilation_cache()\n"
-            "print(compilation_cache_dir(), jax.config.jax_persistent_cache_min_compile_time_secs)"
-            % str(tmp_path / "mine"))  # fmt: skip
+            "print(compilation_cache_dir(),"
+            " jax.config.jax_persistent_cache_min_compile_time_secs)")
     env = dict(os.environ, DDTS_CACHE_DIR=str(tmp_path / "ours"), PYTHONPATH=str(ROOT))
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          timeout=300).stdout.split()  # fmt: skip

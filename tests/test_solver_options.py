@@ -72,7 +72,8 @@ def test_segment_plan():
     ts = _segments.sample_times(0.0, 0.0505, 1000.0)  # t1 off the grid: a shorter last piece
     plan = _segments.plan(ts, 4)
     assert plan[-1][1] == len(ts) - 1
-    assert _segments.relative_grid(ts, *plan[-1], 1000.0)[-1] == pytest.approx(ts[-1] - ts[plan[-1][0]])
+    last = _segments.relative_grid(ts, *plan[-1], 1000.0)[-1]
+    assert last == pytest.approx(ts[-1] - ts[plan[-1][0]])
 
 
 @pytest.fixture

@@ -17,7 +17,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._cache import enable_compilation_cache
 from .._commands import POSE_NAMES, AbstractCommand, ExternalLoad, SineCommand
 from .._options import SolverOptions, resolve_options
 from .._params import Params

@@ -40,7 +40,8 @@ def status_text(code: int, detail: str = "") -> str:
 
 def solver_options(spec: SweepSpec) -> SolverOptions:
     """The solver configuration of a sweep's samples."""
-    adjoint = diffrax.ForwardMode() if spec.gradient_names() else diffrax.RecursiveCheckpointAdjoint()
+    forward = bool(spec.gradient_names())  # per-sample jacfwd
+    adjoint = diffrax.ForwardMode() if forward else diffrax.RecursiveCheckpointAdjoint()
     return SolverOptions(rtol=spec.rtol, max_steps=spec.max_steps, adjoint=adjoint)
 
 
