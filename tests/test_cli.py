@@ -132,19 +132,25 @@ def test_progress_bar_only_for_long_runs(monkeypatch, tmp_path, direct):
 # --- exit 1: the simulation fails -----------------------------------------------------------
 
 
-def test_failing_simulation_exits_1_and_writes_nothing(tmp_path, capsys, failing_command):
+def test_failing_simulation_exits_1_and_writes_the_trajectory_up_to_it(
+    tmp_path, capsys, failing_command
+):
     out, plot = tmp_path / "r.csv", tmp_path / "r.png"
     argv = ["simulate", "--command", str(failing_command), "--t1", T1,
             "--out", str(out), "--plot", str(plot)]  # fmt: skip
     assert main(argv) == 1
-    line = _stderr_line(capsys)
+    err = capsys.readouterr().err
+    assert f"{out} holds the trajectory up to the failure" in err, err
+    line = next(x for x in err.splitlines() if "simulation failed" in x)
     assert re.fullmatch(
         r"ddts: simulation failed: stroke limit exceeded at t = [0-9.e+-]+ s: leg [1-6] "
         r"reached the (lower|upper) end of its stroke .*", line
     ), line
     t_fail = float(line.split("at t = ")[1].split(" s")[0])
     assert 0.0 < t_fail <= float(T1)
-    assert sorted(os.listdir(tmp_path)) == [failing_command.name]
+    assert sorted(os.listdir(tmp_path)) == sorted([failing_command.name, "r.csv"])  # no plot
+    columns, data = read_results(out)
+    assert np.all(np.isfinite(data)) and data[-1, 0] <= t_fail < data[-1, 0] + 1e-3 + 1e-12
 
 
 def test_failure_time_is_the_event_time(tmp_path, capsys, failing_command):

@@ -60,13 +60,15 @@ output file (--out), format chosen by the suffix:
 plot (--plot FILE.png, .pdf or .svg): pose against command (mm, mrad), leg lengths l_p with their
   commands l_c (m), and differential pressures dp (MPa).
 
-Files are written atomically (temporary file in the same folder, then renamed), and only
-after a successful run: a failed run or bad input leaves no output file behind.
+Files are written atomically (temporary file in the same folder, then renamed).  Bad input
+leaves no file behind; a failed run writes, with --out, the samples up to the failure (and
+says so on stderr), and no plot.
 
 exit status:
   0  success
   1  the simulation failed (solver failure, non-finite state, or a leg left its stroke
-     [l_0, l_0 + l_pm]); one line on stderr gives the reason and the time; no file written
+     [l_0, l_0 + l_pm]); stderr gives the reason, the time and the leg(s); --out then
+     holds the trajectory up to the failure
   2  bad input (arguments, parameter or command file, output path); one line on stderr
 """
 
@@ -97,12 +99,14 @@ def _run(args: argparse.Namespace) -> int:
     """`ddts simulate`: one run with `simulate(..., throw=False)`.
 
     Output paths and input files are checked before JAX is imported.  A failed run
-    (status != 0) writes no file at all: a result file always holds a complete, successful
-    run, so its existence means success.  The result and plot are written all or nothing.
+    (status != 0) exits 1 naming the reason, the time and, at the stroke limit, the legs;
+    with `--out` it writes the samples up to the failure and says so (no plot).  The result and plot are written all or nothing.
     """
     check_outputs((args.out, "output file", RESULT_SUFFIXES),
                   (args.plot, "plot file", PLOT_SUFFIXES))  # fmt: skip
     check_params_command(args)
+
+    import numpy as np
 
     from .. import simulate
     from ..io import load_command, load_params, results_table, write_table
@@ -120,6 +124,12 @@ def _run(args: argparse.Namespace) -> int:
         legs = format_stroke_failure(stroke_failure(sol, params))
         fail(f"simulation failed: {sol.reason()} at t = {float(sol.t_end):.6g} s"
              + (f": {legs}" if legs else ""))  # fmt: skip
+        valid = np.asarray(sol.valid)
+        if args.out is not None and valid.any():  # what was simulated, for the post-mortem
+            columns, data = results_table(sol)
+            write_outputs([(args.out, lambda path: write_table(path, columns, data[valid]))])
+            fail(f"{args.out} holds the trajectory up to the failure (t = 0 .. "
+                 f"{float(data[valid][-1, 0]):.6g} s), not a complete run")  # fmt: skip
         return EXIT_FAILED
     if getattr(params.hydraulics, "p_s", None) is not None:
         from .._outputs import format_pressure_excursions, pressure_excursions, supply_pressure

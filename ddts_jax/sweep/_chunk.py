@@ -256,8 +256,9 @@ def run_chunk_task(key: str, spec_bytes: bytes, index: int,
                    cache_dir: str | None = None) -> dict[str, Any]:  # fmt: skip
     """Worker entry point (process pool or Dask): run chunk `index` of a pickled spec.
     `cache_dir`: the parent's compilation cache folder (shared by the workers)."""
-    import ddts_jax  # noqa: F401  (float64 mode in a fresh process)
-
+    # A worker is a process of the library's own: it runs the model, which needs float64,
+    # so it turns on JAX's 64-bit mode before it unpickles the spec's arrays.
+    jax.config.update("jax_enable_x64", True)
     enable_compilation_cache(cache_dir)
     return runner_for(key, spec_bytes).run(index)
 
