@@ -100,7 +100,8 @@ def _run(args: argparse.Namespace) -> int:
 
     Output paths and input files are checked before JAX is imported.  A failed run
     (status != 0) exits 1 naming the reason, the time and, at the stroke limit, the legs;
-    with `--out` it writes the samples up to the failure and says so (no plot).  The result and plot are written all or nothing.
+    with `--out` it writes the samples up to the failure and says so (no plot).  The
+    result and plot are written all or nothing.
     """
     check_outputs((args.out, "output file", RESULT_SUFFIXES),
                   (args.plot, "plot file", PLOT_SUFFIXES))  # fmt: skip
