@@ -49,6 +49,8 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "enable_compilation_cache": ("._cache", "enable_compilation_cache"),
     "simulate": ("._simulate", "simulate"),
     "simulate_batch": ("._batch", "simulate_batch"),
+    "fixed_step_batch": ("._fixed_batch", "fixed_step_batch"),
+    "step_for_accuracy": ("._fixed_batch", "step_for_accuracy"),
     "State": ("._state", "State"),
     "vector_field": ("._vector_field", "vector_field"),
     "load_command": (".io", "load_command"),

@@ -251,7 +251,7 @@ def fixed_step_batch(
     t1: float,
     dt: float,
     *,
-    method: str = "etdrk4",
+    method: str = "tsit5",
     t0: float = 0.0,
     y0: State | None = None,
     batched_command: bool = False,
@@ -272,7 +272,8 @@ def fixed_step_batch(
       multiple of `save_every`.  Choose it for the
       accuracy wanted: `step_for_accuracy` or the measured table in
       benchmarks/matched_accuracy.json.
-    - `method`: ``"etdrk4"`` (default), ``"rk4"`` or ``"tsit5"`` (module docs).
+    - `method`: ``"tsit5"`` (default: the fastest at matched accuracy,
+      benchmarks/matched_accuracy.json), ``"rk4"`` or ``"etdrk4"`` (module docs).
     - `save_every`: outputs every `save_every` steps (t0 included), None: none.  `channels`:
       which of ``l_p, l_c, pose, cmd_pose, dp`` to save; `save_state`: also the full State.
     - `metrics`: accumulate the sweep's built-in metrics at every step end (times >= `settle`
@@ -494,7 +495,7 @@ def fixed_step_batch(
     )
 
 
-def step_for_accuracy(accuracy: float, method: str = "etdrk4",
+def step_for_accuracy(accuracy: float, method: str = "tsit5",
                       table: dict | None = None) -> float:  # fmt: skip
     """The largest step of `STEP_TABLE` (measured for the reference facility and the default
     sine command, 10 s, leg lengths against a tight reference:
