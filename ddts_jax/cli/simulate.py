@@ -9,6 +9,7 @@ from pathlib import Path
 from ._common import (
     EXIT_FAILED,
     EXIT_OK,
+    BadInput,
     PLOT_SUFFIXES,
     Subcommand,
     add_params_command,
@@ -109,7 +110,7 @@ def _run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from .. import simulate
+    from .. import Status, simulate
     from ..io import load_command, load_params, results_table, write_table
 
     params = load_params(args.params)
@@ -119,7 +120,10 @@ def _run(args: argparse.Namespace) -> int:
     progress = args.t1 > PROGRESS_AFTER and sys.stderr.isatty()
     sol = simulate(params, command, args.t1, rate=args.rate, throw=False, progress=progress)
     n_steps = int(sol.stats["num_steps"])
-    if int(sol.status) != 0:
+    if int(sol.status) == Status.INVALID_PARAMS:  # no equilibrium: the facility file is at fault
+        raise BadInput(f"{source_name(args.params, 'ddts_reference')}: {sol.reason()} (no "
+                       "closed-loop equilibrium at t = 0 for this facility and command)")
+    if int(sol.status) != Status.OK:
         from .._outputs import format_stroke_failure, stroke_failure
 
         legs = format_stroke_failure(stroke_failure(sol, params))
