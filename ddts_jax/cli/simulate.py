@@ -9,8 +9,8 @@ from pathlib import Path
 from ._common import (
     EXIT_FAILED,
     EXIT_OK,
-    BadInput,
     PLOT_SUFFIXES,
+    BadInput,
     Subcommand,
     add_params_command,
     check_outputs,
