@@ -26,8 +26,9 @@ import jax
 __all__ = ["compilation_cache_dir", "enable_compilation_cache"]
 
 ENV_VAR = "DDTS_CACHE_DIR"
-#: entries compiled faster than this are not written (they cost less to compile than to load)
-MIN_COMPILE_TIME_S = 0.2
+#: entries compiled faster than this are not written.  0: every entry, the eager operations
+#: too (each costs tens of ms to compile and less to load; `ddts modes` runs ~100 of them)
+MIN_COMPILE_TIME_S = 0.0
 
 _lock = threading.Lock()
 _done = False

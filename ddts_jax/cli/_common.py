@@ -155,9 +155,18 @@ def check_keys(keys, flag: str) -> None:
             raise BadInput(f"{flag} {key}: {err.args[0]}") from None
 
 
+def start_library() -> None:
+    """Before the library's first array: JAX's persistent compilation cache on (README,
+    "Time to first result"), so that even the small eager operations load from it."""
+    from .._cache import enable_compilation_cache
+
+    enable_compilation_cache()
+
+
 def load_params_command(args: argparse.Namespace) -> tuple[Any, Any]:
     """(params, command) from `--params` / `--command` (the embedded defaults without)."""
     check_params_command(args)
+    start_library()
     from ..io import load_command, load_params
 
     return load_params(args.params), load_command(getattr(args, "command", None))

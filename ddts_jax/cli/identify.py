@@ -22,6 +22,7 @@ from ._common import (
     finite_float,
     positive_float,
     say,
+    start_library,
     write_outputs,
 )
 
@@ -137,6 +138,7 @@ def _run(args: argparse.Namespace) -> int:
         bounds[key.strip()] = (finite_float(lo, what), finite_float(hi, what))
     check_keys(keys, "--fit")
     check_params_command(args)
+    start_library()
     from ..identify._fit import identify
     from ..identify._logs import load_log, parse_channel_map
     from ..io import load_command, load_params

@@ -20,6 +20,7 @@ from ._common import (
     positive_float,
     say,
     source_name,
+    start_library,
     write_outputs,
 )
 
@@ -107,6 +108,7 @@ def _run(args: argparse.Namespace) -> int:
     check_outputs((args.out, "output file", RESULT_SUFFIXES),
                   (args.plot, "plot file", PLOT_SUFFIXES))  # fmt: skip
     check_params_command(args)
+    start_library()
 
     import numpy as np
 
