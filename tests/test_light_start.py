@@ -183,3 +183,23 @@ def test_every_option_says_what_it_does_and_its_default():
             if not text or not (flag or action.required or "default" in text):
                 missing.append(f"{name} {action.option_strings[0]}")
     assert not missing, missing
+
+
+def test_identification_errors_name_python_arguments(params):
+    from ddts_jax.cli import FLAGS
+    from ddts_jax.identify import identify
+
+    with pytest.raises(ddts_jax.InputError) as info:
+        identify([], params, ["hydraulics.beta_e"], optimizer="bfgs")
+    assert str(info.value).startswith("optimizer = 'bfgs': use one of")
+    assert info.value.cli_message(FLAGS).startswith("--optimizer bfgs: use one of")
+    with pytest.raises(ddts_jax.InputError) as info:
+        identify([], params, ["hydraulics.beta_e"], max_iter=0)
+    assert info.value.cli_message(FLAGS) == "--max-iter 0: must be at least 1"
+    from ddts_jax.identify import build_problem
+
+    with pytest.raises(ddts_jax.InputError) as info:
+        build_problem([], params, ["hydraulics.betae"])
+    assert info.value.argument == "keys"
+    assert info.value.cli_message(FLAGS).startswith("--fit hydraulics.betae: unknown parameter")
+    assert "did you mean 'hydraulics.beta_e'" in str(info.value)

@@ -35,6 +35,9 @@ VERBS: tuple[str, ...] = (
     "params",
 )
 
+#: library argument names whose flag is not `--` + the name with `-` for `_`
+FLAGS = {"keys": "--fit", "channel_map": "--map", "commands": "--command"}
+
 _MAIN_EPILOG = """\
 exit status: 0 success, 1 simulation failed, 2 bad input (one line on stderr, no traceback).
 Run 'ddts SUBCOMMAND --help' for the options, defaults, units and file formats of each.
@@ -100,7 +103,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exit_:  # --help, --version
         return exit_.code if isinstance(exit_.code, int) else EXIT_OK
     except InputError as err:  # library errors name Python arguments: show their flags
-        fail(f"error: {err.cli_message()}")
+        fail(f"error: {err.cli_message(FLAGS)}")
         return EXIT_BAD_INPUT
     except BadInput as err:
         fail(f"error: {err}")

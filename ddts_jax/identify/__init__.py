@@ -8,17 +8,14 @@ errors, 95 % intervals and correlations from the Gauss-Newton covariance.  See
 docs/identify.md.
 """
 
-from ._fit import IdentifyResult as IdentifyResult, identify as identify
-from ._logs import (
-    CHANNEL_GROUPS as CHANNEL_GROUPS,
-    Log as Log,
-    estimate_sigma as estimate_sigma,
-    load_log as load_log,
-    parse_channel_map as parse_channel_map,
-)
-from ._loss import (
-    Problem as Problem,
-    build_problem as build_problem,
-    residuals_and_jacobian as residuals_and_jacobian,
-    residuals_plain as residuals_plain,
-)
+from ._fit import IdentifyResult as IdentifyResult
+from ._fit import identify as identify
+from ._logs import CHANNEL_GROUPS as CHANNEL_GROUPS
+from ._logs import Log as Log
+from ._logs import estimate_sigma as estimate_sigma
+from ._logs import load_log as load_log
+from ._logs import parse_channel_map as parse_channel_map
+from ._loss import Problem as Problem
+from ._loss import build_problem as build_problem
+from ._loss import residuals_and_jacobian as residuals_and_jacobian
+from ._loss import residuals_plain as residuals_plain

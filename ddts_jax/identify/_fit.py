@@ -212,11 +212,12 @@ def identify(
     enable_compilation_cache()
     rtol, atol = fit_rtol, fit_atol
     if optimizer not in OPTIMIZERS:
-        raise InputError(f"--optimizer {optimizer!r}: use one of {', '.join(OPTIMIZERS)}")
+        raise InputError(argument="optimizer", value=optimizer,
+                         what=f"use one of {', '.join(OPTIMIZERS)}")
     if max_iter < 1:
-        raise InputError(f"--max-iter {max_iter}: must be at least 1")
+        raise InputError(argument="max_iter", value=max_iter, what="must be at least 1")
     if starts < 1:
-        raise InputError(f"--starts {starts}: must be at least 1")
+        raise InputError(argument="starts", value=starts, what="must be at least 1")
     t_start = time.perf_counter()
     problem, info = build_problem(logs, params, keys, channels=channels, sigma=sigma,
                                   bounds=bounds, commands=commands, skip=skip,

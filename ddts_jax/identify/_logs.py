@@ -20,6 +20,7 @@ import numpy as np
 
 from .._commands import POSE_NAMES, AbstractCommand, TableCommand
 from .._errors import InputError, one_line
+from .._schema import did_you_mean
 
 #: measurable channel groups: name -> the log columns of the group.
 CHANNEL_GROUPS: dict[str, tuple[str, ...]] = {
@@ -229,7 +230,8 @@ def parse_channel_map(items) -> dict[str, str]:
                 continue
             old, sep, new = part.partition("=")
             if not sep or not old.strip() or not new.strip():
-                raise InputError(f"--map {part!r}: expected OLD=NEW (a log channel and its name)")
+                raise InputError(argument="channel_map", value=part,
+                                 what="expected OLD=NEW (a log channel and its name)")
             out[old.strip()] = new.strip()
     return out
 
@@ -267,14 +269,17 @@ def load_log(
     mapping = dict(channel_map or {})
     for old in mapping:
         if old not in names:
-            raise InputError(f"{source}: --map {old}={mapping[old]}: the log has no channel {old!r}")
+            raise InputError(argument="channel_map", value=f"{old}={mapping[old]}",
+                             what=f"{source} has no channel {old!r}"
+                                  f"{did_you_mean(old, names)}")
     names = tuple(mapping.get(n, n) for n in names)
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})[0]
-        raise InputError(f"{source}: channel {dup!r} appears more than once (after --map)")
+        raise InputError(f"{source}: channel {dup!r} appears more than once (after renaming)")
     table = dict(zip(names, arrays))
     if "t" not in table:
-        raise InputError(f"{source}: no time channel 't' (name it with --map NAME=t)")
+        raise InputError(f"{source}: no time channel 't' (rename one to t, e.g. the command "
+                         "line's --map NAME=t)")
     t = table["t"]
     sizes = {a.size for a in arrays}
     if len(sizes) != 1:

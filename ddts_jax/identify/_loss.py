@@ -29,6 +29,7 @@ from .._commands import AbstractCommand
 from .._errors import InputError
 from .._options import UNSET, SolverOptions, resolve_options, without_host_callbacks
 from .._params import Params, get_value, numeric_keys, set_value
+from .._schema import did_you_mean
 from .._simulate import simulate
 from ._logs import CHANNEL_GROUPS, DEFAULT_CHANNELS, Log, column_group, estimate_sigma
 
@@ -192,8 +193,8 @@ def expand_channels(channels: Sequence[str] | None, log: Log) -> list[str]:
         wanted = [g for g in DEFAULT_CHANNELS if all(c in log.channels for c in CHANNEL_GROUPS[g])]
         if not wanted:
             raise InputError(f"{log.source}: none of the default channels "
-                             f"({', '.join(DEFAULT_CHANNELS)}) is in the log; name them with "
-                             "--channels")  # fmt: skip
+                             f"({', '.join(DEFAULT_CHANNELS)}) is in the log; choose the "
+                             "channels to fit")  # fmt: skip
         channels = wanted
     cols: list[str] = []
     for ch in channels:
@@ -201,8 +202,9 @@ def expand_channels(channels: Sequence[str] | None, log: Log) -> list[str]:
         if group_cols is None:
             if column_group(ch) is None:
                 choices = ", ".join(CHANNEL_GROUPS)
-                raise InputError(f"--channels {ch!r}: unknown channel (groups: {choices}, or a "
-                                 "column such as l_p_3)")  # fmt: skip
+                raise InputError(argument="channels", value=ch,
+                                 what=f"unknown channel (groups: {choices}, or a column such "
+                                      f"as l_p_3){did_you_mean(ch, CHANNEL_GROUPS)}")  # fmt: skip
             group_cols = (ch,)
         for c in group_cols:
             if c not in log.channels:
@@ -242,19 +244,20 @@ def build_problem(
     options = resolve_options(options, rtol=rtol, max_steps=max_steps, progress=False)
     keys = tuple(keys)
     if not keys:
-        raise InputError("--fit: no parameter keys given")
+        raise InputError(argument="keys", what="no parameter keys given")
     known = set(numeric_keys())
     for key in keys:
         if key not in known:
-            raise InputError(f"--fit {key!r}: unknown parameter key (e.g. hydraulics.beta_e)")
+            raise InputError(argument="keys", value=key,
+                             what=f"unknown parameter key{did_you_mean(key, known)}")
         if np.ndim(get_value(params, key)) != 0:
-            raise InputError(f"--fit {key!r}: only scalar keys can be fitted")
+            raise InputError(argument="keys", value=key, what="only scalar keys can be fitted")
     if len(set(keys)) != len(keys):
-        raise InputError("--fit: a key is given twice")
+        raise InputError(argument="keys", what="a key is given twice")
     bounds = dict(bounds or {})
     for key in bounds:
         if key not in keys:
-            raise InputError(f"--bounds {key!r}: not a fitted key")
+            raise InputError(argument="bounds", value=key, what="not a fitted key")
     kinds, lo, hi, scale = [], [], [], []
     for key in keys:
         v = float(get_value(params, key))
@@ -262,10 +265,11 @@ def build_problem(
         if key in bounds:
             b_lo, b_hi = map(float, bounds[key])
             if not (np.isfinite(b_lo) and np.isfinite(b_hi) and b_lo < b_hi):
-                raise InputError(f"--bounds {key}={b_lo}:{b_hi}: need finite LO < HI")
+                raise InputError(argument="bounds", value=f"{key}={b_lo}:{b_hi}",
+                                 what="need finite LO < HI")
             if not b_lo < v < b_hi:
-                raise InputError(f"--bounds {key}={b_lo}:{b_hi}: initial value {v:g} is not "
-                                 "inside the bounds")  # fmt: skip
+                raise InputError(argument="bounds", value=f"{key}={b_lo}:{b_hi}",
+                                 what=f"initial value {v:g} is not inside the bounds")
             if b_lo > 0:
                 kinds.append("logbounded")
                 lo.append(np.log(b_lo))
@@ -280,7 +284,8 @@ def build_problem(
             lo.append(0.0), hi.append(1.0), scale.append(1.0)
         else:
             if positive and v < 0:
-                raise InputError(f"--fit {key}: initial value {v:g} must not be negative")
+                raise InputError(argument="keys", value=key,
+                                 what=f"initial value {v:g} must not be negative")
             kinds.append("linear")
             lo.append(0.0), hi.append(1.0), scale.append(abs(v) if v != 0 else 1.0)
     if commands is None:
@@ -289,8 +294,8 @@ def build_problem(
     for log, cmd in zip(logs, commands):
         command = cmd if cmd is not None else log.command
         if command is None:
-            raise InputError(f"{log.source}: no command information (no cmd_* columns and no "
-                             "--command file)")  # fmt: skip
+            raise InputError(f"{log.source}: no command information (no cmd_* columns, and no "
+                             "command given)")  # fmt: skip
         cols = expand_channels(channels, log)
         t = log.t
         data = np.zeros((log.n, len(cols)))
@@ -307,7 +312,8 @@ def build_problem(
                 s = max(s, SIGMA_FLOOR[column_group(c)],
                         1e-9 * float(np.nanstd(vals)))  # fmt: skip
             elif not (np.isfinite(s) and s > 0):
-                raise InputError(f"--sigma {c}={s}: must be a positive number")
+                raise InputError(argument="sigma", value=f"{c}={s}",
+                                 what="must be a positive number")
             sigmas[c] = s
             data[:, j] = np.where(mask, log.channels[c], 0.0)
             weight[:, j] = np.where(mask, 1.0 / s, 0.0)
