@@ -203,3 +203,16 @@ def test_identification_errors_name_python_arguments(params):
     assert info.value.argument == "keys"
     assert info.value.cli_message(FLAGS).startswith("--fit hydraulics.betae: unknown parameter")
     assert "did you mean 'hydraulics.beta_e'" in str(info.value)
+
+
+def test_cli_stderr_has_no_xla_log_noise(tmp_path):
+    """A warm `ddts simulate` (entries loaded from the compilation cache) prints only its
+    own lines on stderr: XLA's C++ log about cached entries is quieted."""
+    env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
+    env["DDTS_CACHE_DIR"] = str(tmp_path / "cache")
+    argv = [sys.executable, "-m", "ddts_jax", "simulate", "--t1", "0.05", "--rate", "100"]
+    for _ in range(2):  # cold (writes the cache), then warm (loads it)
+        p = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=600)
+        assert p.returncode == 0, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert lines and all(line.startswith("ddts: ") for line in lines), p.stderr[:500]

@@ -89,6 +89,11 @@ def enable_float64() -> None:
         sys.modules["jax"].config.update("jax_enable_x64", True)
     else:
         os.environ["JAX_ENABLE_X64"] = "1"
+    # XLA:CPU (jaxlib 0.10) logs two spurious error lines for every entry it loads from the
+    # compilation cache ("Target machine feature +prefer-no-gather is not supported on the
+    # host machine": a tuning flag, not a CPU feature); quiet XLA's C++ log unless the user
+    # chose a level.  Real failures still raise Python exceptions.
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
