@@ -35,7 +35,8 @@ consistent for any L.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import diffrax
 import equinox as eqx
@@ -45,9 +46,11 @@ import numpy as np
 
 from ._commands import AbstractCommand
 from ._equilibrium import initial_state
-from ._kinematics import actuator_frames, leg_commands, leg_vectors, rotation_matrix
+from ._kinematics import leg_commands, leg_vectors, rotation_matrix
 from ._params import Params
-from ._simulate import STATUS_NONFINITE, STATUS_OK, STATUS_STROKE
+from ._status import Status
+
+STATUS_OK, STATUS_STROKE, STATUS_NONFINITE = Status.OK, Status.STROKE, Status.NONFINITE
 from ._state import LAYOUT, N_STATES, State
 from ._vector_field import vector_field
 

@@ -37,7 +37,9 @@ class Solution(eqx.Module):
 
     Channels: `pose` (x_I, y_I, z_I, theta, psi, phi), `cmd_pose` (the command),
     `l_p` / `ldot_p` (actuator lengths and rates, eqs 111-114), `l_c` (commanded lengths,
-    eq 20), `p1`, `p2` and `dp = p1 - p2` (Pa), and the full `state`.  Samples after a
+    eq 20), `p1`, `p2` (the chambers' pressures as deviations from the valve null pressure,
+    seed eqs 38-40; `_outputs.absolute_pressures` gives p_s/2 + p) and `dp = p1 - p2` (Pa),
+    and the full `state`.  Samples after a
     terminating failure are NaN (`valid` is False there).  `status` is a `Status` value
     (int32; 0 ok); `t_end` is the time reached (the failure time when `status != 0`).
     `stats`: the solver's `num_steps`, `num_accepted_steps`, `num_rejected_steps`.

@@ -116,7 +116,9 @@ def test_second_process_hits_the_cache_with_the_same_results(tmp_path):
     for entry, jit_name in COMPUTATIONS.items():
         assert jit_name in first["written"], (entry, first["written"])
         assert jit_name in second["hits"], (entry, second["hits"])
-    assert first["hits"] == []
+    # the first process compiles the five (small eager operations it repeats may hit entries
+    # it wrote itself: every entry is kept, MIN_COMPILE_TIME_S = 0)
+    assert not set(COMPUTATIONS.values()) & set(first["hits"]), first["hits"]
     # loaded executables compute the same bits as freshly compiled ones
     for key in COMPUTATIONS:
         np.testing.assert_array_equal(res1[key], res2[key], err_msg=key)

@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 
 import ddts_jax
+from ddts_jax import Status
 from ddts_jax._fixed_batch import METRIC_NAMES, fixed_step_batch
-from ddts_jax._simulate import STATUS_NONFINITE, STATUS_OK, STATUS_STROKE
+
+STATUS_OK, STATUS_STROKE, STATUS_NONFINITE = Status.OK, Status.STROKE, Status.NONFINITE
 
 T = 0.2
 DT = 2e-3  # 100 steps; rk4 at 2 ms is well inside its stability limit (~4.6 ms)

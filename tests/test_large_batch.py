@@ -100,7 +100,7 @@ def test_sweep_metrics_batch_of_16385(params):
         l_p=arr(B, n_t, 6, scale=1e-3, offset=l0), ldot_p=arr(B, n_t, 6, scale=1e-2),
         l_c=arr(B, n_t, 6, scale=1e-3, offset=l0), p1=p1, p2=p2, dp=p1 - p2,
         state=State.from_flat(flat), valid=jnp.asarray(rng.uniform(size=(B, n_t)) < 0.9),
-        status=jnp.zeros(B, jnp.int32), t_end=jnp.full(B, 2.0), result=None, stats={},
+        status=jnp.zeros(B, jnp.int32), t_end=jnp.full(B, 2.0), stats={},
     )  # fmt: skip
     spec = types.SimpleNamespace(settle=0.5)
 
