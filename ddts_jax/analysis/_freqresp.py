@@ -69,12 +69,17 @@ def _axis_index(axis: str) -> int:
     return BODE_AXES.index(axis)
 
 
+def _first_below(y: np.ndarray, level: float) -> int | None:
+    """Index of the first sample of `y` below `level` (None: never)."""
+    below = np.flatnonzero(y < level)
+    return None if below.size == 0 else int(below[0])
+
+
 def _crossing(f: np.ndarray, y: np.ndarray, level: float) -> float:
     """First frequency where y falls below `level` (linear interpolation in log f)."""
-    below = np.flatnonzero(y < level)
-    if below.size == 0:
+    i = _first_below(y, level)
+    if i is None:
         return float("nan")
-    i = int(below[0])
     if i == 0:
         return float(f[0])
     t = (y[i - 1] - level) / (y[i - 1] - y[i])
@@ -125,10 +130,9 @@ def linear_bandwidth(model, axis: str, fmin: float, fmax: float) -> tuple[float,
     phase = np.degrees(np.unwrap(np.angle(h)))
 
     def root(y, level, fun):
-        below = np.flatnonzero(y < level)
-        if below.size == 0:
+        i = _first_below(y, level)
+        if i is None:
             return float("nan")
-        i = int(below[0])
         if i == 0:
             return float(f[0])
         return float(brentq(lambda x: fun(x, i) - level, f[i - 1], f[i], xtol=1e-12 * f[i],
