@@ -154,7 +154,7 @@ def test_ctrl_c_says_what_is_kept_and_how_to_resume(tmp_path):
 
     out = tmp_path / "out.parquet"
     parts = tmp_path / "out.parquet.parts"
-    argv = BASE + VARY + ["--n", "48", "--out", str(out)]
+    argv = BASE + VARY + ["--n", "96", "--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "ddts_jax", *argv],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
@@ -163,12 +163,20 @@ def test_ctrl_c_says_what_is_kept_and_how_to_resume(tmp_path):
             assert proc.poll() is None, "the sweep ended before it could be interrupted"
             assert time.monotonic() < deadline, "no chunk written within 300 s"
             time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
+        # A SIGINT that lands inside a garbage-collector callback is swallowed by Python
+        # ("Exception ignored in ... _xla_gc_callback"); press Ctrl-C again, as a user would.
+        deadline = time.monotonic() + 120
+        while proc.poll() is None and time.monotonic() < deadline:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                pass
+        _, err = proc.communicate(timeout=60)
     finally:
         proc.kill()
     assert proc.returncode == 130, err
     kept = len(list(parts.glob("chunk_*.parquet")))
     line = err.strip().splitlines()[-1]
-    assert line == (f"ddts: sweep: interrupted; {kept} of 12 chunks are kept in {parts}; "
+    assert line == (f"ddts: sweep: interrupted; {kept} of 24 chunks are kept in {parts}; "
                     "rerun the same command to resume"), line
