@@ -35,7 +35,6 @@ consistent for any L.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import NamedTuple
 
 import diffrax
@@ -48,11 +47,11 @@ from ._commands import AbstractCommand
 from ._equilibrium import initial_state
 from ._kinematics import leg_commands, leg_vectors, rotation_matrix
 from ._params import Params
+from ._state import LAYOUT, N_STATES, State
 from ._status import Status
+from ._vector_field import vector_field
 
 STATUS_OK, STATUS_STROKE, STATUS_NONFINITE = Status.OK, Status.STROKE, Status.NONFINITE
-from ._state import LAYOUT, N_STATES, State
-from ._vector_field import vector_field
 
 METHODS = ("rk4", "tsit5", "etdrk4")
 
@@ -513,14 +512,9 @@ def step_for_accuracy(accuracy: float, method: str = "tsit5",
 
 
 #: method -> {dt (s): worst leg-length error over 10 s (m)}; filled from
-#: benchmarks/matched_accuracy.json (see there for the run).
+#: benchmarks/matched_accuracy.json (see there for the run; tests/test_fast_batch.py checks
+#: that this table is that file's measurement, rounded to 3 digits).
 STEP_TABLE: dict[str, dict[float, float]] = {
     'rk4': {0.0036: 9.4e-07, 0.004: 1.51e-06, 0.0045: float("inf")},  # 4.5 ms: unstable
     'tsit5': {0.004: 1.14e-07, 0.005: 5.22e-07, 0.0055: 9.61e-07},
 }
-
-
-def run_fixed(
-    params: Params, command: AbstractCommand, t1: float, dt: float, **kw
-) -> Callable:  # pragma: no cover - convenience
-    return eqx.filter_jit(lambda p, c: fixed_step_batch(p, c, t1, dt, **kw))(params, command)

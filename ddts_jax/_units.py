@@ -1,7 +1,7 @@
 """Units of parameter keys and output quantities, and number formatting for printed tables.
 
 `param_unit(key)` gives the SI unit of a parameter key from the parameter schema
-(`_schema.NUMERIC_KEYS` / `OPTIONAL_KEYS`), with `PARAM_UNITS` as a fallback.  `format_value` prints
+(`_schema.NUMERIC_KEYS` / `OPTIONAL_KEYS`).  `format_value` prints
 a number with its unit; `format_with_error` chooses the significant digits of an estimate
 from its standard error, so that an estimate, its error and its interval show the digits
 that differ.
@@ -11,40 +11,18 @@ from __future__ import annotations
 
 import math
 
-PARAM_UNITS: dict[str, str] = {
-    "table.m_T": "kg",
-    "table.I_xx": "kg m^2", "table.I_yy": "kg m^2", "table.I_zz": "kg m^2",
-    "table.I_xy": "kg m^2", "table.I_xz": "kg m^2", "table.I_yz": "kg m^2",
-    "table.g": "m/s^2",
-    "geometry.r_a": "m", "geometry.y_f": "m", "geometry.z_f": "m",
-    "actuator.l_0": "m", "actuator.l_pm": "m", "actuator.l_c": "m", "actuator.l_r": "m",
-    "actuator.EI_r": "N m^2", "actuator.m_p": "kg", "actuator.I_Ac": "kg m^2",
-    "actuator.zeta_e": "-",
-    "hydraulics.beta_e": "Pa", "hydraulics.A_1": "m^2", "hydraulics.A_2": "m^2",
-    "hydraulics.V_01": "m^3", "hydraulics.V_02": "m^3",
-    "hydraulics.K_c": "m^3/(s Pa)", "hydraulics.C_p": "m^3/(s Pa)", "hydraulics.p_s": "Pa",
-    "friction.B_p": "N s/m", "friction.F_f": "N", "friction.v_bw": "m/s",
-    "servo.K_f": "V/m", "servo.K_rc": "V s/m", "servo.K_r": "V s/m", "servo.K_g": "m^3/(s V)",
-    "servo.K_pf": "V/Pa", "servo.omega_pf1": "rad/s", "servo.omega_pf": "rad/s",
-    "servo.alpha": "rad/s", "servo.beta": "rad/s", "servo.omega_v": "rad/s",
-    "servo.zeta_v": "-", "servo.omega_s": "rad/s", "servo.zeta_s": "-",
-}  # fmt: skip
-
 
 def param_unit(key: str) -> str:
-    """The SI unit of a dotted parameter key (`"hydraulics.beta_e"` -> `"Pa"`); `""` if
-    unknown.  The parameter schema's unit (`ddts_jax._schema`) takes precedence."""
-    section, _, name = key.partition(".")
-    try:
-        from . import _schema
+    """The SI unit of a dotted parameter key (`"hydraulics.beta_e"` -> `"Pa"`), from the
+    parameter schema (`_schema.NUMERIC_KEYS` / `OPTIONAL_KEYS`); `""` if unknown."""
+    from ._schema import NUMERIC_KEYS, OPTIONAL_KEYS
 
-        for table in (_schema.NUMERIC_KEYS, _schema.OPTIONAL_KEYS):
-            entry = table.get(section, {}).get(name)
-            if entry is not None:
-                return str(entry.unit)
-    except (ImportError, AttributeError):  # pragma: no cover
-        pass
-    return PARAM_UNITS.get(key, "")
+    section, _, name = key.partition(".")
+    for table in (NUMERIC_KEYS, OPTIONAL_KEYS):
+        entry = table.get(section, {}).get(name)
+        if entry is not None:
+            return entry.unit
+    return ""
 
 
 def _unit(unit: str) -> str:

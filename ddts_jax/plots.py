@@ -134,12 +134,6 @@ def figure_bytes(fig: Figure, suffix: str = ".png", *, dpi: float = 100.0) -> by
     return buf.getvalue()
 
 
-def figure_png_bytes(fig: Figure, *, dpi: float = 100.0) -> bytes:
-    """Render a figure to PNG bytes (Agg).  Kept for the callers of the CLI; new code:
-    `figure_bytes(fig, ".png")`."""
-    return figure_bytes(fig, ".png", dpi=dpi)
-
-
 def save_figure(fig: Figure, path: str | os.PathLike, *, dpi: float = 100.0) -> None:
     """Save a figure as PNG, PDF or SVG (by the suffix of `path`), atomically (temporary
     file in the same folder, then rename)."""

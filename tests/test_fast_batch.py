@@ -119,3 +119,21 @@ def test_gradient_matches_finite_differences(params, command):
     assert g == pytest.approx(fd, rel=1e-4)
     gf = float(jax.jit(jax.jacfwd(loss))(v0))
     assert gf == pytest.approx(g, rel=1e-8)
+
+
+def test_step_table_is_the_measurement():
+    """`STEP_TABLE` (used by `step_for_accuracy`) is the lean-loop accuracy measured by
+    benchmarks/matched_accuracy.py, to the 3 digits it keeps: a copy that cannot drift."""
+    import json
+    from pathlib import Path
+
+    from ddts_jax._fixed_batch import STEP_TABLE
+
+    data = Path(__file__).resolve().parents[1] / "benchmarks" / "matched_accuracy.json"
+    rows = [r for r in json.loads(data.read_text())["accuracy"].values() if isinstance(r, dict)]
+    measured = {(r["method"], r["dt"]): r["max_leg_error_m"]
+                for r in rows if r.get("kind") == "lean"}  # fmt: skip
+    for method, table in STEP_TABLE.items():
+        for dt, err in table.items():
+            got = measured[(method, dt)]
+            assert (got == err == float("inf")) or abs(got - err) <= 5e-3 * err, (method, dt)

@@ -10,7 +10,7 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from ddts_jax.plots import FIGURE_SUFFIXES, figure_bytes, figure_png_bytes, save_figure
+from ddts_jax.plots import FIGURE_SUFFIXES, figure_bytes, save_figure
 from ddts_jax.sweep._plots import plot_sweep
 from ddts_jax.sweep._run import summary
 from ddts_jax.sweep._spec import BUILTIN_METRICS
@@ -66,7 +66,9 @@ def test_figure_bytes_by_suffix(tmp_path):
         assert figure_bytes(fig, suf.upper().lstrip(".")) == data  # deterministic, any case
         save_figure(fig, tmp_path / f"f{suf}")
         assert (tmp_path / f"f{suf}").read_bytes() == data
-    assert figure_png_bytes(fig) == figure_bytes(fig, ".png")  # the old name still works
+    from ddts_jax.cli._common import PLOT_SUFFIXES
+
+    assert PLOT_SUFFIXES == FIGURE_SUFFIXES  # the CLI's list (no matplotlib import) agrees
     with pytest.raises(ValueError,
                        match=r"unknown figure format '.jpg'; use one of .png, .pdf, .svg"):
         figure_bytes(fig, ".jpg")

@@ -17,7 +17,8 @@ from typing import Any, NamedTuple
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
-#: figure formats accepted by every `--plot` (matplotlib picks the format by suffix)
+#: figure formats accepted by every `--plot`: `plots.FIGURE_SUFFIXES`, repeated here so that
+#: checking a path needs no matplotlib (tests/test_plots_and_tables.py checks they agree)
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 
 
