@@ -85,15 +85,15 @@ def bending_forces(
 def _weighted_gram_lower(rigid, terms):
     """Lower triangle (nested lists of scalars) of rigid + sum_(w, G) sum_i w_i G_i^T G_i.
 
-    Written per entry (each a reduction over the six actuators), so nothing of trailing
-    size 6 is formed and the arithmetic vectorises across a `vmap` batch.
+    Written per entry (each a sum over the six actuators, as additions), so nothing of
+    trailing size 6 is formed and the arithmetic vectorises across a `vmap` batch.
     """
     cols = [[G[:, j] for j in range(6)] for _, G in terms]
     S = [[None] * 6 for _ in range(6)]
     for j in range(6):
         for k in range(j + 1):
             acc = sum(w * c[j] * c[k] for (w, _), c in zip(terms, cols, strict=True))
-            S[j][k] = rigid[j, k] + jnp.sum(acc)
+            S[j][k] = rigid[j, k] + sum(acc[i] for i in range(acc.shape[0]))
     return S
 
 

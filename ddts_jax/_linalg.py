@@ -3,7 +3,9 @@
 XLA compiles a 3x3 or 6x6 `dot` or a LAPACK `solve` into a kernel of its own, and under
 `vmap` into a batched call with per-member overhead; written as broadcasts, products and
 sums, the same arithmetic fuses with its neighbours and vectorises across the batch
-(benchmarks/vf_cost.py measures the difference).
+(benchmarks/vf_cost.py measures the difference).  Short sums (over the six actuators or
+three components) are written as additions, not `jnp.sum`: a reduction is a kernel of its
+own on XLA's CPU backend, and the field had 41 of them (`benchmarks/vf_cost.json`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from jaxtyping import Array, Float
 
 def matvec(M: Float[Array, "... m n"], v: Float[Array, "... n"]) -> Float[Array, "... m"]:
     """M @ v over the last two axes."""
-    return jnp.sum(M * v[..., None, :], axis=-1)
+    return sum(M[..., :, k] * v[..., None, k] for k in range(M.shape[-1]))
 
 
 def rows_dot(G: Float[Array, "i m"], x) -> Float[Array, " i"]:
@@ -23,8 +25,8 @@ def rows_dot(G: Float[Array, "i m"], x) -> Float[Array, " i"]:
 
 
 def rows_weighted_sum(w: Float[Array, " i"], G: Float[Array, "i m"]) -> Float[Array, " m"]:
-    """G^T w = sum_i w_i G_i, one reduction over the actuators per column."""
-    return jnp.stack([jnp.sum(w * G[:, j]) for j in range(G.shape[1])])
+    """G^T w = sum_i w_i G_i, written as additions over the actuators (module docs)."""
+    return jnp.stack([sum(w[i] * G[i, j] for i in range(G.shape[0])) for j in range(G.shape[1])])
 
 
 def gram(w: Float[Array, " i"], G: Float[Array, "i n"]) -> Float[Array, "n n"]:

@@ -1,4 +1,5 @@
-"""Worker processes on a CPU: one XLA thread each, pinned one per core.
+"""XLA's CPU settings, set in one place: worker processes with one XLA thread each, pinned
+one per core, and whole solver loops compiled as one kernel for single trajectories.
 
 XLA's CPU runtime sizes its thread pool by the cores the process may use and hands work
 between those threads inside every solver step; several single-threaded processes, each
@@ -7,7 +8,15 @@ measurement: `benchmarks/results.json` (section `batch`, columns "1 proc" agains
 "2 procs"; method in `benchmarks/README.md`, "Threads versus processes") and
 `benchmarks/xla_cpu_costs.json` (`trajectory` against `trajectory_pinned`).
 
-Used by the sweep's worker engines (`sweep/_engines.py`) and by `benchmarks/run.py`.
+Single-kernel loops: XLA's CPU pass that hoists "small" while loops compiles a whole loop
+into one kernel when all its buffers fit a byte threshold (1 KB by default, too small for a
+solve of this model); the loop body then runs without the runtime's per-kernel dispatch,
+which sets the cost of one trajectory (about 100 kernels per vector-field evaluation).
+Raising the threshold makes one 10 s `simulate` several times faster, but makes a batched
+fixed-step loop slower (`benchmarks/single_kernel_loops.json`), so the `ddts` verbs that
+solve one trajectory (or a handful) turn it on and the sweep workers do not.
+
+Used by the CLI, the sweep's worker engines (`sweep/_engines.py`) and `benchmarks/run.py`.
 """
 
 from __future__ import annotations
@@ -15,7 +24,14 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 
-__all__ = ["WORKER_XLA_FLAGS", "add_xla_flags", "available_cores", "pin_to_core"]
+__all__ = [
+    "SINGLE_KERNEL_LOOPS",
+    "WORKER_XLA_FLAGS",
+    "add_xla_flags",
+    "available_cores",
+    "pin_to_core",
+    "use_single_kernel_loops",
+]
 
 #: one XLA thread per process, for processes that share the cores (set before jax starts)
 WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -25,6 +41,36 @@ def add_xla_flags(flags: str = WORKER_XLA_FLAGS) -> None:
     """Append `flags` to `XLA_FLAGS` (only effective before this process initialises jax)."""
     if flags:
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flags).strip()
+
+
+#: compile while loops of up to 1 GB of buffers as one kernel (module docs)
+SINGLE_KERNEL_LOOPS = (
+    "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"
+)
+
+
+def use_single_kernel_loops() -> bool:
+    """Compile solver loops as one kernel on the CPU (module docs): the fast setting for
+    one trajectory, not for large batches.  It must come before JAX starts its backend
+    (the first array); returns True when the setting is in effect for this process, False
+    when it came too late or when `XLA_FLAGS` already sets `--xla_backend_extra_options`
+    (the user's choice is left alone).  Equivalent to starting Python with
+    ``XLA_FLAGS=--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000``.
+    """
+    import sys
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    if SINGLE_KERNEL_LOOPS in flags:
+        return True
+    if "--xla_backend_extra_options" in flags:
+        return False
+    if "jax" in sys.modules:
+        from jax._src import xla_bridge
+
+        if xla_bridge.backends_are_initialized():
+            return False
+    add_xla_flags(SINGLE_KERNEL_LOOPS)
+    return True
 
 
 def available_cores() -> list[int]:

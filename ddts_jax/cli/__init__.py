@@ -76,7 +76,7 @@ def build_parser() -> Parser:
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         spec.add_arguments(p)
-        p.set_defaults(_run=spec.run)
+        p.set_defaults(_run=spec.run, _batch=spec.batch)
     return parser
 
 
@@ -104,6 +104,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser = build_parser()
         args = parser.parse_args(argv)
         enable_float64()
+        if not args._batch:  # one trajectory (or a few): solver loops as one XLA kernel
+            from .._workers import use_single_kernel_loops
+
+            use_single_kernel_loops()
         return args._run(args)
     except SystemExit as exit_:  # --help, --version
         return exit_.code if isinstance(exit_.code, int) else EXIT_OK

@@ -35,7 +35,8 @@ class Parser(argparse.ArgumentParser):
 
 class Subcommand(NamedTuple):
     """One verb: `add_arguments(parser)` declares its options (no heavy imports there),
-    `run(args) -> exit status` does the work."""
+    `run(args) -> exit status` does the work.  `batch`: the verb runs large batches, so
+    XLA keeps its default loop compilation (no single-kernel loops, `_workers.py`)."""
 
     name: str
     help: str
@@ -43,6 +44,7 @@ class Subcommand(NamedTuple):
     epilog: str
     add_arguments: Callable[[argparse.ArgumentParser], None]
     run: Callable[[argparse.Namespace], int]
+    batch: bool = False
 
 
 def fail(message: str) -> None:

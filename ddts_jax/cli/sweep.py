@@ -182,4 +182,5 @@ SUBCOMMAND = Subcommand(
     epilog=_EPILOG,
     add_arguments=_add_arguments,
     run=_run,
+    batch=True,
 )

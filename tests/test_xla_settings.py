@@ -1,0 +1,98 @@
+"""XLA's CPU settings (`ddts_jax/_workers.py`): single-kernel solver loops are asked for only
+before JAX starts and never over the user's own setting; the CLI asks for them for the
+verbs that solve one trajectory and not for `ddts sweep`; and a solve compiled that way
+agrees with the default compilation to the solver's accuracy (a fixed-step solve, whose
+arithmetic does not depend on step control, to rounding)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+
+from ddts_jax._workers import SINGLE_KERNEL_LOOPS
+from ddts_jax.cli import build_parser
+
+
+def _python(code: str, xla_flags: str | None = None) -> str:
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_ENABLE_X64"] = "1"
+    if xla_flags is not None:
+        env["XLA_FLAGS"] = xla_flags
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=600, env=env)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    return r.stdout.strip().splitlines()[-1]
+
+
+def test_asked_for_before_jax_starts_only():
+    code = (
+        "import os, json\n"
+        "from ddts_jax._workers import use_single_kernel_loops\n"
+        "first = use_single_kernel_loops()\n"
+        "flags = os.environ['XLA_FLAGS']\n"
+        "again = use_single_kernel_loops()\n"
+        "print(json.dumps([first, again, flags, os.environ['XLA_FLAGS']]))\n"
+    )
+    first, again, flags, flags2 = json.loads(_python(code))
+    assert first and again and SINGLE_KERNEL_LOOPS in flags and flags2 == flags
+    late = (
+        "import os, json, jax\n"
+        "jax.numpy.zeros(1).block_until_ready()\n"
+        "from ddts_jax._workers import use_single_kernel_loops\n"
+        "print(json.dumps([use_single_kernel_loops(), os.environ.get('XLA_FLAGS', '')]))\n"
+    )
+    ok, flags = json.loads(_python(late))
+    assert not ok and SINGLE_KERNEL_LOOPS not in flags
+
+
+def test_the_users_backend_options_are_left_alone():
+    user = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1024"
+    code = (
+        "import os, json\n"
+        "from ddts_jax._workers import use_single_kernel_loops\n"
+        "print(json.dumps([use_single_kernel_loops(), os.environ['XLA_FLAGS']]))\n"
+    )
+    ok, flags = json.loads(_python(code, xla_flags=user))
+    assert not ok and flags == user
+
+
+def test_cli_verbs_ask_for_it_except_sweep():
+    parser = build_parser()
+    assert parser.parse_args(["simulate"])._batch is False
+    assert parser.parse_args(["identify", "--log", "x.csv", "--fit", "table.m_T",
+                              "--out", "y.toml"])._batch is False  # fmt: skip
+    args = parser.parse_args(["sweep", "--t1", "1", "--vary", "table.m_T=uniform:1:2",
+                              "--out", "s.parquet"])  # fmt: skip
+    assert args._batch is True
+
+
+_SOLVES = """
+import json, jax, jax.numpy as jnp, numpy as np, os
+import ddts_jax as d
+p, c = d.load_params(), d.load_command()
+sol = d.simulate(p, c, 2.0)
+pb = jax.tree.map(lambda x: x[None], p)
+fx = jax.jit(lambda pb: d.fixed_step_batch(pb, c, 2.0, 0.004, save_every=10).channels["l_p"])(pb)
+print(json.dumps({"adaptive": np.asarray(sol.l_p).tolist(), "fixed": np.asarray(fx[0]).tolist(),
+                  "flags": os.environ.get("XLA_FLAGS", "")}))
+"""
+
+
+def test_single_kernel_loops_give_the_same_solution(tmp_path):
+    on = json.loads(_python(_SOLVES, xla_flags=SINGLE_KERNEL_LOOPS))
+    off = json.loads(_python(_SOLVES, xla_flags=""))
+    assert SINGLE_KERNEL_LOOPS in on["flags"] and SINGLE_KERNEL_LOOPS not in off["flags"]
+    a_on, a_off = np.asarray(on["adaptive"]), np.asarray(off["adaptive"])
+    # different rounding -> different accepted steps: agreement to the solver's accuracy
+    # (rtol 1e-6 keeps the leg lengths within ~1e-8 m of a tight reference over 10 s)
+    assert a_on.shape == a_off.shape == (2001, 6)
+    assert np.max(np.abs(a_on - a_off)) < 1e-7
+    f_on, f_off = np.asarray(on["fixed"]), np.asarray(off["fixed"])
+    np.testing.assert_allclose(f_on, f_off, rtol=0, atol=1e-11)
+    # and the leg lengths moved (the check is not comparing constants)
+    assert float(jnp.ptp(jnp.asarray(f_on))) > 1e-3
