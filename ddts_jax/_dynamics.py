@@ -21,7 +21,7 @@ from jaxtyping import Array, Float
 
 from ._actuator import actuator_inertia, lateral_stiffness
 from ._kinematics import ActuatorFrames, cross
-from ._linalg import cho_solve_spd, gram, matvec, rows_dot, rows_weighted_sum
+from ._linalg import cho_solve_spd, gram, matvec, rows_dot, rows_weighted_sum, small_sum
 from ._params import Params
 
 A6 = Float[Array, "6"]
@@ -93,7 +93,7 @@ def _weighted_gram_lower(rigid, terms):
     for j in range(6):
         for k in range(j + 1):
             acc = sum(w * c[j] * c[k] for (w, _), c in zip(terms, cols, strict=True))
-            S[j][k] = rigid[j, k] + sum(acc[i] for i in range(acc.shape[0]))
+            S[j][k] = rigid[j, k] + small_sum(acc, 0)
     return S
 
 

@@ -4,19 +4,40 @@ XLA compiles a 3x3 or 6x6 `dot` or a LAPACK `solve` into a kernel of its own, an
 `vmap` into a batched call with per-member overhead; written as broadcasts, products and
 sums, the same arithmetic fuses with its neighbours and vectorises across the batch
 (benchmarks/vf_cost.py measures the difference).  Short sums (over the six actuators or
-three components) are written as additions, not `jnp.sum`: a reduction is a kernel of its
-own on XLA's CPU backend, and the field had 41 of them (`benchmarks/vf_cost.json`).
+three components) go through `small_sum`: additions, not `jnp.sum`, because a reduction is
+a kernel of its own on XLA's CPU backend (`benchmarks/vf_cost.json` counts them and times
+both forms), with a `jnp.sum` derivative (the additions' transpose would be a `pad` per
+term in reverse mode).
 """
 
 from __future__ import annotations
 
+from functools import partial
+
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 
+@partial(jax.custom_jvp, nondiff_argnums=(1,))
+def small_sum(x: Array, axis: int) -> Array:
+    """`jnp.sum(x, axis)` for a short axis, written as additions of its slices (module
+    docs).  Derivatives are those of `jnp.sum`: the tangent is a reduction, whose
+    transpose in reverse mode is a broadcast."""
+    axis = axis % x.ndim
+    parts = [jax.lax.index_in_dim(x, i, axis, keepdims=False) for i in range(x.shape[axis])]
+    return sum(parts[1:], parts[0])
+
+
+@small_sum.defjvp
+def _small_sum_jvp(axis, primals, tangents):
+    (x,), (dx,) = primals, tangents
+    return small_sum(x, axis), jnp.sum(dx, axis=axis)
+
+
 def matvec(M: Float[Array, "... m n"], v: Float[Array, "... n"]) -> Float[Array, "... m"]:
     """M @ v over the last two axes."""
-    return sum(M[..., :, k] * v[..., None, k] for k in range(M.shape[-1]))
+    return small_sum(M * v[..., None, :], -1)
 
 
 def rows_dot(G: Float[Array, "i m"], x) -> Float[Array, " i"]:
@@ -26,7 +47,7 @@ def rows_dot(G: Float[Array, "i m"], x) -> Float[Array, " i"]:
 
 def rows_weighted_sum(w: Float[Array, " i"], G: Float[Array, "i m"]) -> Float[Array, " m"]:
     """G^T w = sum_i w_i G_i, written as additions over the actuators (module docs)."""
-    return jnp.stack([sum(w[i] * G[i, j] for i in range(G.shape[0])) for j in range(G.shape[1])])
+    return small_sum(w[:, None] * G, 0)
 
 
 def gram(w: Float[Array, " i"], G: Float[Array, "i n"]) -> Float[Array, "n n"]:

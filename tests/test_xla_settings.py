@@ -96,3 +96,21 @@ def test_single_kernel_loops_give_the_same_solution(tmp_path):
     np.testing.assert_allclose(f_on, f_off, rtol=0, atol=1e-11)
     # and the leg lengths moved (the check is not comparing constants)
     assert float(jnp.ptp(jnp.asarray(f_on))) > 1e-3
+
+
+def test_small_sum_is_a_sum_with_sum_derivatives():
+    import jax
+    from jax.test_util import check_grads
+
+    from ddts_jax._linalg import rows_weighted_sum, small_sum
+
+    x = jnp.asarray(np.random.default_rng(1).normal(size=(6, 3)))
+    for axis in (0, 1, -1):
+        np.testing.assert_allclose(small_sum(x, axis), jnp.sum(x, axis=axis), rtol=1e-15)
+    # forward and reverse mode against finite differences (check_grads), and under vmap
+    check_grads(lambda x: small_sum(x, 0), (x,), order=2, modes=("fwd", "rev"))
+    w, G = x[:, 0], jnp.asarray(np.random.default_rng(2).normal(size=(6, 6)))
+    check_grads(rows_weighted_sum, (w, G), order=1, modes=("fwd", "rev"))
+    xb = jnp.stack([x, 2 * x])
+    np.testing.assert_allclose(jax.vmap(lambda x: small_sum(x, 0))(xb), jnp.sum(xb, axis=1),
+                               rtol=1e-15)  # fmt: skip
