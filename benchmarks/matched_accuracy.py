@@ -56,6 +56,12 @@ TP_METHODS = {
     "lean_tsit5_dt5.5ms": {"kind": "lean", "method": "tsit5", "dt": 5.5e-3},
     "lean_rk4_dt3.6ms_metrics": {"kind": "lean", "method": "rk4", "dt": 3.6e-3,
                                  "metrics": True},
+    # the same 512 members in 4 chunks of 128 run one after another (lax.map): the stage
+    # buffers of a chunk stay in the core's cache (a sweep runs chunks the same way)
+    "lean_tsit5_dt5.5ms_chunk128": {"kind": "lean", "method": "tsit5", "dt": 5.5e-3,
+                                    "chunk": 128},
+    "lean_tsit5_dt5.5ms_metrics_chunk128": {"kind": "lean", "method": "tsit5", "dt": 5.5e-3,
+                                            "metrics": True, "chunk": 128},
 }  # fmt: skip
 
 #: accuracy methods (10 s, one member)
@@ -151,7 +157,7 @@ def _build(spec, d, jax, jnp, t1, batch: bool):
 
         return fn
 
-    def fn(p, c, f):
+    def one(p, c, f):
         ps = jax.vmap(lambda fi: R._perturbed(d, p, fi))(f)
         kw = {}
         if "groups" in spec:
@@ -166,6 +172,16 @@ def _build(spec, d, jax, jnp, t1, batch: bool):
         r = fb.fixed_step_batch(ps, c, t1, spec["dt"], method=spec["method"], **kw)
         out = r.channels.get("l_p", r.metrics.get("max_leg_error"))
         return out, jnp.asarray(r.n_steps), r.t
+
+    chunk = spec.get("chunk")
+    if not chunk:
+        return one
+
+    def fn(p, c, f):
+        if f.shape[0] % chunk:
+            raise ValueError(f"{f.shape[0]} members are not a whole number of chunks of {chunk}")
+        out, n, ts = jax.lax.map(lambda fc: one(p, c, fc), f.reshape(-1, chunk, f.shape[-1]))
+        return out.reshape((-1,) + out.shape[2:]), n[0], ts[0]
 
     return fn
 

@@ -216,6 +216,18 @@ def markdown(r: dict) -> str:
             "Sections that failed: " + ", ".join(sorted(r["errors"])) + " (see results.json)."
         )
         lines.append("")
+    tg = r.get("targets")
+    if tg:
+        lines.append("| Target (issue 11) | Measured | Target | Met |")
+        lines.append("|---|---:|---:|---|")
+        for name, row in tg.items():
+            tgt = row.get("target")
+            sign = "<=" if row.get("lower_is_better") else ">="
+            method = f" ({row['method']})" if row.get("method") else ""
+            lines.append(f"| {name.replace('_', ' ')}{method} | {g(row['ratio'], 3)}x | "
+                         f"{sign + ' ' + g(tgt) + 'x' if tgt is not None else '-'} | "
+                         f"{('yes' if row['met'] else 'no') if 'met' in row else '-'} |")
+        lines.append("")
     return "\n".join(lines).rstrip() + "\n"
 
 

@@ -12,12 +12,19 @@ it measures, each section in its own function:
    `jax.grad` and of the forward-mode Jacobian (`jax.jacfwd`, `diffrax.ForwardMode()`)
    with respect to 20 parameters, relative to one forward solve.
 2. `trajectory`: one 10 s trajectory after compile (median/min/max of repeats, steps,
-   real-time factor).
+   real-time factor): default settings, pinned to one core, with single-kernel loops (the
+   CLI's setting), and the lean fixed-step loop on one member; Numba's single trajectories
+   are in `baselines`.
 3. `batch`: `jax.vmap` throughput for B perturbed facilities of 2 s each, in one process
    and in two processes pinned one per core.
 4. `baselines`: SciPy `solve_ivp` (RK45, LSODA) on the NumPy port, and the Numba DP5 / RK4
    batch drivers (`prange` on all cores) at the same B with the same perturbations.
-5. `memory`: peak RSS of the largest batch (B = 4096; 256 with --quick), from
+5. `matched`: throughput at matched accuracy (1e-6 m over 10 s): the lean fixed-step loop
+   and `simulate_batch` against Numba RK4 / DP5 and SciPy on the same two cores
+   (`matched_accuracy.py`'s throughput section, run from here).
+6. `sweep`: `ddts sweep --accuracy` with two workers against its engine in the same run,
+   compile included (`sweep_bench.py`, `sweep_vs_engine`).
+7. `memory`: peak RSS of the largest batch (B = 4096; 256 with --quick), from
    `getrusage(RUSAGE_CHILDREN)` of a wrapper process, and the size of the saved outputs.
 
 Every JAX measurement runs in a fresh worker process (this script re-invoked with
@@ -54,6 +61,9 @@ T_TRAJ = 10.0  # s simulated by the single-trajectory timing
 RATE_BATCH = 100.0  # Hz output rate in the batch runs (fewer saved samples)
 RTOL = 1e-6  # simulate's default; baselines use the same rtol, atol = rtol * typical scale
 RK4_DT = 3.6e-3  # Numba RK4 step (performance-notes: within 1e-6 m of a tight reference)
+#: the fixed steps of ddts_jax's lean loop that keep the leg lengths within 1e-6 m over 10 s
+#: (ddts_jax.step_for_accuracy; measured in benchmarks/matched_accuracy.json)
+LEAN_DT = {"tsit5": 5.5e-3, "rk4": 3.6e-3}
 PERTURB_KEYS = ("hydraulics.beta_e", "hydraulics.K_c", "friction.F_f", "table.m_T")
 PERTURB_NUMBA = ("I_BE", "I_KC", "I_FF", "I_MT")  # numba_model packed indices, same order
 PERTURB_AMPL = 0.05  # each member's value x (1 + 0.05 * uniform(-1, 1))
@@ -101,7 +111,7 @@ def _worker_flags() -> str:
 PAIR_XLA_FLAGS = _worker_flags()
 N_PAIR = 2  # processes in the one-process-per-core measurement
 WORKER_TIMEOUT = 1800.0  # s, any single worker wait (compile of a 4096 batch included)
-SECTIONS = ("compile", "trajectory", "batch", "baselines", "memory")
+SECTIONS = ("compile", "trajectory", "batch", "baselines", "matched", "sweep", "memory")
 
 
 def repeats_for(B: int) -> int:
@@ -222,18 +232,30 @@ def w_trajectory(a: dict) -> None:
         os.sched_setaffinity(0, {int(a["core"])})
     jax, d, _ = _jax_setup()
     params, command = d.load_params(), d.load_command()
+    lean = a.get("lean")
+    if lean:  # the fixed-step loop on one member, no outputs (as the Numba loops)
+        pb = jax.tree.map(lambda x: x[None], params)
+        run = jax.jit(lambda pb: d.fixed_step_batch(pb, command, T_TRAJ, lean["dt"],
+                                                    method=lean["method"], save_every=None))
     t = time.perf_counter()
-    sol = d.simulate(params, command, T_TRAJ)
+    sol = run(pb) if lean else d.simulate(params, command, T_TRAJ)
     jax.block_until_ready(sol)
     first = time.perf_counter() - t
     print(f"10 s trajectory first call {first:.2f} s", flush=True)
     runs = []
     for _ in range(a.get("repeats", 7)):
         t = time.perf_counter()
-        sol = d.simulate(params, command, T_TRAJ)
+        sol = run(pb) if lean else d.simulate(params, command, T_TRAJ)
         jax.block_until_ready(sol)
         runs.append(time.perf_counter() - t)
     med = statistics.median(runs)
+    if lean:
+        emit("trajectory", {"t1": T_TRAJ, "lean": lean, "first_call_s": first,
+                            "compile_s": first - med, "wall_s": summary(runs),
+                            "steps": int(sol.n_steps), "status": int(sol.status[0]),
+                            "xla_flags": os.environ.get("XLA_FLAGS", ""),
+                            "affinity": sorted(os.sched_getaffinity(0))})  # fmt: skip
+        return
     emit(
         "trajectory",
         {
@@ -250,6 +272,7 @@ def w_trajectory(a: dict) -> None:
             "status": int(sol.status),
             "solver": _solver_name(),
             "affinity": sorted(os.sched_getaffinity(0)),
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),
         },
     )
 
@@ -686,6 +709,20 @@ def sec_trajectory(ctx: dict) -> dict:
                    env={"XLA_FLAGS": PAIR_XLA_FLAGS})["trajectory"]  # fmt: skip
     log(f"trajectory pinned: {p['wall_s']['median'] * 1e3:.1f} ms median")
     r["pinned"] = p
+    # the setting the CLI uses for one trajectory: the solver loop as one XLA kernel
+    # (ddts_jax/_workers.py, SINGLE_KERNEL_LOOPS), unpinned as `ddts simulate` runs
+    from ddts_jax._workers import SINGLE_KERNEL_LOOPS
+
+    for key, wargs in (("single_kernel", {}),
+                       ("lean_tsit5_single_kernel", {"lean": {"method": "tsit5",
+                                                              "dt": LEAN_DT["tsit5"]}}),
+                       ("lean_rk4_single_kernel", {"lean": {"method": "rk4",
+                                                            "dt": LEAN_DT["rk4"]}})):  # fmt: skip
+        log(f"trajectory: {key}")
+        q = run_worker("trajectory", {"repeats": 7, **wargs}, label=f"trajectory {key}",
+                       env={"XLA_FLAGS": SINGLE_KERNEL_LOOPS})["trajectory"]  # fmt: skip
+        log(f"trajectory {key}: {q['wall_s']['median'] * 1e3:.1f} ms median")
+        r[key] = q
     return {"trajectory": r}
 
 
@@ -841,6 +878,21 @@ def sec_baselines(ctx: dict) -> dict:
         out["numba"]["threading_layer"] = numba.threading_layer()
     except Exception:  # noqa: BLE001
         pass
+    # one 10 s trajectory of the unperturbed facility from the NumPy port's equilibrium
+    # (a batch of one: one thread), against ddts_jax's `trajectory` section
+    y_rest = np.ascontiguousarray(y0[None, :])
+    for name, fn, arg in (("dp5", nb.simulate_batch_dp5, RTOL), ("rk4", nb.simulate_batch_rk4,
+                                                                 RK4_DT)):  # fmt: skip
+        walls = []
+        for _ in range(7):
+            t = time.perf_counter()
+            Y, steps = fn(p[None, :], y_rest, T_TRAJ, arg)
+            walls.append(time.perf_counter() - t)
+        out["numba"].setdefault("trajectory", {})[name] = {
+            "t1": T_TRAJ, "wall_s": summary(walls), "steps": int(steps[0]),
+            "finite": bool(np.all(np.isfinite(Y)))}  # fmt: skip
+        log(f"baselines: Numba {name} one {T_TRAJ:g} s trajectory: "
+            f"{statistics.median(walls) * 1e3:.1f} ms ({int(steps[0])} steps)")  # fmt: skip
     for B in Bs:
         pb = np.tile(p, (B, 1))
         pb[:, idx] *= F[:B]
@@ -897,13 +949,93 @@ def sec_memory(ctx: dict) -> dict:
     return {"memory": m}
 
 
+def sec_matched(ctx: dict) -> dict:
+    """Throughput at matched accuracy (issue 11): `benchmarks/matched_accuracy.py`'s
+    throughput section (two pinned JAX processes of 512 members each, against Numba RK4 /
+    DP5 on both cores and SciPy RK45 one process per core, in interleaved rounds)."""
+    if str(HERE) not in sys.path:
+        sys.path.insert(0, str(HERE))
+    import matched_accuracy as M
+
+    res: dict = {}
+    M.sec_throughput(res, M.TP_METHODS, M.ROUNDS)
+    return {"matched": res["throughput"]}
+
+
+def sec_sweep(ctx: dict) -> dict:
+    """`ddts sweep --accuracy 1e-6 --workers 2` on n = 4096 samples of 2 s against the engine
+    (`fixed_step_batch` in two pinned processes) in the same run, compile included
+    (`benchmarks/sweep_bench.py`, `sweep_vs_engine`)."""
+    if str(HERE) not in sys.path:
+        sys.path.insert(0, str(HERE))
+    import sweep_bench
+
+    n = 1024 if ctx.get("quick") else 4096
+    return {"sweep": sweep_bench.sweep_vs_engine(n=n, t1=T_BATCH, workers=N_PAIR)}
+
+
 SECTION_FUNCS = {
     "compile": sec_compile,
     "trajectory": sec_trajectory,
     "batch": sec_batch,
     "baselines": sec_baselines,
+    "matched": sec_matched,
+    "sweep": sec_sweep,
     "memory": sec_memory,
 }
+
+
+def _median(d: dict | None) -> float | None:
+    return d["wall_s"]["median"] if d and "wall_s" in d else None
+
+
+def derive_targets(results: dict) -> dict:
+    """Issue 11's targets, each a ratio measured in this run, with its target value."""
+    out: dict = {}
+    rows = results.get("matched", {}).get("rows", {})
+    lean = [k for k in rows if k.startswith("lean") and "metrics" not in k]
+    if lean:
+        best = max(lean, key=lambda k: rows[k]["sim_s_per_s"])
+        out["batched_matched_accuracy_vs_numba_rk4"] = {
+            "method": best, "ratio": rows[best]["x_numba_rk4"], "target": 1.0, "aim": 2.0,
+            "note": "1e-6 m over 10 s; one pinned process per core; Numba prange on both"}
+        out["scipy_rk45_same_cores"] = {"method": best, "ratio":
+                                        rows[best]["x_scipy_rk45_2proc"], "target": 1000.0}
+    d = rows.get("diffrax_batch_I_rtol1e-6")
+    if d:
+        out["batched_default_tolerance_vs_numba_dp5"] = {
+            "method": "simulate_batch rtol 1e-6", "ratio": d["x_numba_dp5"], "target": None}
+    traj = results.get("trajectory", {})
+    nbt = results.get("baselines", {}).get("numba", {}).get("trajectory", {})
+    dp5, rk4 = _median(nbt.get("dp5")), _median(nbt.get("rk4"))
+    if dp5:
+        for key in ("single_kernel", "pinned"):
+            w = _median(traj.get(key))
+            if w:
+                out[f"trajectory_{key}_vs_numba_dp5"] = {"ratio": w / dp5, "target": 5.0,
+                                                         "aim": 2.0, "lower_is_better": True}
+        w = _median(traj)
+        if w:
+            out["trajectory_default_settings_vs_numba_dp5"] = {
+                "ratio": w / dp5, "target": 5.0, "aim": 2.0, "lower_is_better": True}
+    if rk4:
+        for key in ("lean_tsit5_single_kernel", "lean_rk4_single_kernel"):
+            w = _median(traj.get(key))
+            if w:
+                out[f"trajectory_{key}_vs_numba_rk4"] = {"ratio": w / rk4, "target": None,
+                                                         "lower_is_better": True}
+    g = results.get("gradients")
+    if g and "grad_over_forward" in g:
+        out["grad_20_parameters_vs_forward"] = {"ratio": g["grad_over_forward"], "target": 4.0,
+                                                "lower_is_better": True}
+    sw = results.get("sweep", {})
+    if "ratio_to_engine" in sw:
+        out["sweep_vs_engine"] = {"ratio": sw["ratio_to_engine"], "target": 0.8}
+    for row in out.values():
+        t = row.get("target")
+        if t is not None:
+            row["met"] = row["ratio"] <= t if row.get("lower_is_better") else row["ratio"] >= t
+    return out
 
 
 def derive_ratios(results: dict) -> dict:
@@ -1148,7 +1280,8 @@ def main(argv: list[str] | None = None) -> int:
         results.update(update)
         write_json(args.out, results)
 
-    ctx = {"Bs": Bs, "numba_Bs": numba_Bs, "results": results, "partial": partial}
+    ctx = {"Bs": Bs, "numba_Bs": numba_Bs, "results": results, "partial": partial,
+           "quick": args.quick}
     log(
         f"ddts_jax benchmark ({'quick' if args.quick else 'full'}): sections {sections}, "
         f"B = {list(Bs)}; {results['machine']['cpu']}, "
@@ -1166,6 +1299,7 @@ def main(argv: list[str] | None = None) -> int:
         results["load_average"][name] = list(os.getloadavg())
         write_json(args.out, results)
     results["ratios"] = derive_ratios(results)
+    results["targets"] = derive_targets(results)
     results["total_wall_s"] = time.perf_counter() - _T0
     results["complete"] = not results["errors"]
     write_json(args.out, results)
