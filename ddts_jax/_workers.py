@@ -12,9 +12,11 @@ Single-kernel loops: XLA's CPU pass that hoists "small" while loops compiles a w
 into one kernel when all its buffers fit a byte threshold (1 KB by default, too small for a
 solve of this model); the loop body then runs without the runtime's per-kernel dispatch,
 which sets the cost of one trajectory (about 100 kernels per vector-field evaluation).
-Raising the threshold makes one 10 s `simulate` several times faster, but makes a batched
-fixed-step loop slower (`benchmarks/single_kernel_loops.json`), so the `ddts` verbs that
-solve one trajectory (or a handful) turn it on and the sweep workers do not.
+Raising the threshold makes one 10 s `simulate` several times faster
+(`benchmarks/results.json`, `trajectory`: `single_kernel` against the default), but gains
+nothing for batches, where the dispatch is shared by the members
+(`benchmarks/matched_accuracy.json`, `xla_flags`: `small_while_loop_1e9`); so the `ddts` verbs that solve one trajectory (or a handful,
+as identification's forward-mode Jacobians) turn it on, and `ddts sweep` does not.
 
 Used by the CLI, the sweep's worker engines (`sweep/_engines.py`) and `benchmarks/run.py`.
 """
