@@ -43,12 +43,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._commands import AbstractCommand
+from ._commands import POSE_NAMES, AbstractCommand
 from ._equilibrium import initial_state
-from ._kinematics import leg_commands, leg_vectors, rotation_matrix
+from ._kinematics import actuator_frames, leg_commands, leg_vectors, rotation_matrix
+from ._linalg import rows_dot
 from ._params import Params
 from ._state import LAYOUT, N_STATES, State
 from ._status import Status
+from ._step_table import STEP_TABLE as STEP_TABLE
+from ._step_table import step_for_accuracy as step_for_accuracy
 from ._vector_field import vector_field
 
 STATUS_OK, STATUS_STROKE, STATUS_NONFINITE = Status.OK, Status.STROKE, Status.NONFINITE
@@ -187,13 +190,27 @@ class FixedStepResult(eqx.Module):
     n_steps: int = eqx.field(static=True)
 
 
-def _member_outputs(p, c, t, y: State):
+#: the channels `fixed_step_batch` can save (six columns each; `Solution`'s meanings)
+CHANNELS = ("pose", "cmd_pose", "l_p", "ldot_p", "l_c", "p1", "p2", "dp")
+
+
+def _member_outputs(p, c, t, y: State, extra: tuple[str, ...] = ()):
+    """l_p, l_c, pose, cmd_pose, dp of one member at time t, and the `extra` channels
+    (ldot_p, p1, p2) when asked for."""
     A = rotation_matrix(y.euler)
     r_s = leg_vectors(p.geometry, y.r_I, A)
     l_p = jnp.sqrt(jnp.sum(r_s**2, axis=-1))
     pose_c, rate_c, acc_c = c.trajectory(t)
     l_c = leg_commands(p, pose_c, rate_c, acc_c)[0]
-    return {"l_p": l_p, "l_c": l_c, "pose": y.pose, "cmd_pose": pose_c, "dp": y.p1 - y.p2}
+    out = {"l_p": l_p, "l_c": l_c, "pose": y.pose, "cmd_pose": pose_c, "dp": y.p1 - y.p2}
+    if "ldot_p" in extra:
+        frames = actuator_frames(p, y.r_I, A)
+        out["ldot_p"] = rows_dot(frames.J, jnp.concatenate([y.v_T, y.omega]))
+    if "p1" in extra:
+        out["p1"] = y.p1
+    if "p2" in extra:
+        out["p2"] = y.p2
+    return out
 
 
 def _stroke_margin_from(p, l_p):
@@ -203,8 +220,7 @@ def _stroke_margin_from(p, l_p):
 
 #: the sweep's built-in metrics (ddts_jax.sweep._spec.BUILTIN_METRICS), accumulated per step.
 METRIC_NAMES = (
-    "max_leg_error", "rms_leg_error", "max_pose_error_x", "max_pose_error_y",
-    "max_pose_error_z", "max_pose_error_theta", "max_pose_error_psi", "max_pose_error_phi",
+    "max_leg_error", "rms_leg_error", *(f"max_pose_error_{n}" for n in POSE_NAMES),
     "max_abs_dp", "min_stroke_margin", "max_bending",
 )  # fmt: skip
 
@@ -265,6 +281,8 @@ def fixed_step_batch(
     linear_groups: tuple[str, ...] = SERVO_GROUPS,
     checkpoint_steps: bool = True,
     unroll_stages: bool = False,
+    metric_times=None,
+    save_times=None,
 ) -> FixedStepResult:
     """Integrate B facilities from `t0` to `t1` with n = ceil((t1 - t0) / dt) equal steps.
 
@@ -277,9 +295,17 @@ def fixed_step_batch(
     - `method`: ``"tsit5"`` (default: the fastest at matched accuracy,
       benchmarks/matched_accuracy.json), ``"rk4"`` or ``"etdrk4"`` (module docs).
     - `save_every`: outputs every `save_every` steps (t0 included), None: none.  `channels`:
-      which of ``l_p, l_c, pose, cmd_pose, dp`` to save; `save_state`: also the full State.
+      which of `CHANNELS` (``pose, cmd_pose, l_p, ldot_p, l_c, p1, p2, dp``) to save;
+      `save_state`: also the full State.
     - `metrics`: accumulate the sweep's built-in metrics at every step end (times >= `settle`
       for the leg and pose errors), so no time history is needed.
+    - `metric_times` (with `metrics=True`), `save_times` (with `save_every=None`): increasing
+      times in [t0, t1] (host numbers, e.g. `sample_times(t0, t1, rate)`) at which to take
+      the metrics and to save `channels` instead of at step ends: the state there is Tsit5's
+      dense output (the interpolant diffrax uses for `SaveAt(ts=...)`, from the step's
+      stages and the FSAL derivative at its end, so no extra vector field per step), and
+      `t` is `save_times`.  Method ``"tsit5"`` only.  The metrics are then those of a
+      `Solution` sampled at `metric_times` (the sweep's metrics at its `rate`).
     - `unroll_stages`: write the stages of rk4/tsit5 out (one vector field per stage in the
       compiled code) instead of a loop over stages (one field: a shorter compile).
     - `checkpoint_steps`: rematerialise each step under reverse-mode differentiation (only
@@ -307,9 +333,15 @@ def fixed_step_batch(
     def f(t, Y):
         return jax.vmap(member_f, in_axes=(None, 0, 0, cax))(t, Y, params, command)
 
+    bad = [ch for ch in channels if ch not in CHANNELS]
+    if bad:
+        raise ValueError(f"unknown channels {bad}: use some of {', '.join(CHANNELS)}")
+    extra = tuple(ch for ch in channels if ch in ("ldot_p", "p1", "p2"))
+
     def member_out(t, Y):
         ys = State.from_flat(Y * scale)
-        return jax.vmap(_member_outputs, in_axes=(0, cax, None, 0))(params, command, t, ys), ys
+        return jax.vmap(lambda p, cc, y: _member_outputs(p, cc, t, y, extra),
+                        in_axes=(0, cax, 0))(params, command, ys), ys  # fmt: skip
 
     Y0 = y0.to_flat() / scale
 
@@ -408,15 +440,6 @@ def fixed_step_batch(
                 ks = jax.lax.fori_loop(0, S, stage, jnp.zeros((S,) + Y.shape, Y.dtype))
                 return Y + h * jnp.tensordot(b_, ks, axes=1)
 
-    save = save_every is not None
-    want_out = save or metrics
-
-    def observe(t, Y):
-        return member_out(t, Y) if want_out else (None, State.from_flat(Y * scale))
-
-    out0, ys0 = observe(t0, Y0)
-    l_p0 = out0["l_p"] if want_out else None
-
     def margin_of(ys, out):
         l_p = out["l_p"] if out is not None else jax.vmap(
             lambda p, y: jnp.sqrt(jnp.sum(leg_vectors(p.geometry, y.r_I,
@@ -424,9 +447,33 @@ def fixed_step_batch(
         )(params, ys)  # fmt: skip
         return jax.vmap(_stroke_margin_from)(params, l_p)
 
+    if metric_times is not None or save_times is not None:
+        if method != "tsit5":
+            raise ValueError(f"metric_times and save_times need method='tsit5' (its dense "
+                             f"output), got {method!r}")  # fmt: skip
+        if save_times is not None and save_every is not None:
+            raise ValueError("save_times replaces save_every: pass save_every=None")
+        if metrics != (metric_times is not None):
+            raise ValueError("metric_times goes with metrics=True (and metrics=True with "
+                             "save_times needs metric_times)")  # fmt: skip
+        if save_state:
+            raise ValueError("save_state is not available with save_times")
+        return _dense_solve(
+            f=f, member_out=member_out, margin_of=margin_of, params=params, Y0=Y0, scale=scale,
+            t0=float(t0), h=h, n=n, B=B, settle=settle, channels=tuple(channels),
+            metric_times=metric_times, save_times=save_times,
+            checkpoint_steps=checkpoint_steps,
+        )  # fmt: skip
+
+    save = save_every is not None
+    want_out = save or metrics
+
+    def observe(t, Y):
+        return member_out(t, Y) if want_out else (None, State.from_flat(Y * scale))
+
+    out0, ys0 = observe(t0, Y0)
     live0 = jnp.all(jnp.isfinite(Y0), axis=-1) & (margin_of(ys0, out0) > 0.0)
     stroke0 = ~(margin_of(ys0, out0) > 0.0)
-    del l_p0
 
     def pick(out, ys):
         d = {k: out[k] for k in channels} if save else {}
@@ -497,24 +544,160 @@ def fixed_step_batch(
     )
 
 
-def step_for_accuracy(accuracy: float, method: str = "tsit5",
-                      table: dict | None = None) -> float:  # fmt: skip
-    """The largest step of `STEP_TABLE` (measured for the reference facility and the default
-    sine command, 10 s, leg lengths against a tight reference:
-    benchmarks/matched_accuracy.json) whose error is at most `accuracy` (m)."""
-    table = STEP_TABLE if table is None else table
-    rows = sorted(table[method].items())
-    ok = [dt for dt, err in rows if err <= accuracy]
-    if not ok:
-        raise ValueError(f"no measured step of {method!r} reaches {accuracy:g} m "
-                         f"(best {min(e for _, e in rows):g} m)")  # fmt: skip
-    return max(ok)
+# --- dense output (Tsit5's interpolant): metrics and saved channels at given times ---------
 
 
-#: method -> {dt (s): worst leg-length error over 10 s (m)}; filled from
-#: benchmarks/matched_accuracy.json (see there for the run; tests/test_fast_batch.py checks
-#: that this table is that file's measurement, rounded to 3 digits).
-STEP_TABLE: dict[str, dict[float, float]] = {
-    'rk4': {0.0036: 9.4e-07, 0.004: 1.51e-06, 0.0045: float("inf")},  # 4.5 ms: unstable
-    'tsit5': {0.004: 1.14e-07, 0.005: 5.22e-07, 0.0055: 9.61e-07},
-}
+def _tsit5_dense_weights(theta):
+    """(m, 7) weights b_i(theta) of Tsit5's interpolant, y(t_k + theta h) = y_k + h sum_i
+    b_i(theta) k_i over the seven stage derivatives (the 7th: f at the step end, FSAL);
+    the polynomials of diffrax's `_Tsit5Interpolation` (b_i(1) are the solution weights)."""
+    t = theta
+    b1 = -1.0530884977290216 * t * (t - 1.3299890189751412) * (
+        t**2 - 1.4364028541716351 * t + 0.7139816917074209)  # fmt: skip
+    b2 = 0.1017 * t**2 * (t**2 - 2.1966568338249754 * t + 1.2949852507374631)
+    b3 = 2.490627285651252793 * t**2 * (t**2 - 2.38535645472061657 * t + 1.57803468208092486)
+    b4 = -16.54810288924490272 * (t - 1.21712927295533244) * (t - 0.61620406037800089) * t**2
+    b5 = 47.37952196281928122 * (t - 1.203071208372362603) * (t - 0.658047292653547382) * t**2
+    b6 = -34.87065786149660974 * (t - 1.2) * (t - 0.666666666666666667) * t**2
+    b7 = 2.5 * (t - 1) * (t - 0.6) * t**2
+    return jnp.stack([b1, b2, b3, b4, b5, b6, b7], axis=-1)
+
+
+class _Points(NamedTuple):
+    """Output times laid out per step: `start` (times[0] is t0: taken from the initial
+    state), and (n, m) tables of theta in (0, 1], the time, a mask; `slots`: where each
+    later time sits in the flattened (n * m) table, in time order."""
+
+    start: bool
+    theta: np.ndarray
+    tau: np.ndarray
+    mask: np.ndarray
+    slots: np.ndarray
+
+    @property
+    def m(self) -> int:
+        return self.theta.shape[1]
+
+
+def _points(times, t0: float, h: float, n: int) -> _Points:
+    times = np.asarray(times, dtype=np.float64).reshape(-1)
+    t1 = t0 + n * h
+    tol = 1e-9 * h
+    if len(times) == 0 or np.any(np.diff(times) <= 0) or not np.all(np.isfinite(times)):
+        raise ValueError("output times must be finite, strictly increasing and not empty")
+    if times[0] < t0 - tol or times[-1] > t1 + tol:
+        raise ValueError(f"output times must lie in [t0, t1] = [{t0:g}, {t1:g}] s")
+    start = bool(abs(times[0] - t0) <= tol)
+    rest = times[1:] if start else times
+    rel = (rest - t0) / h
+    k = np.clip(np.ceil(rel - 1e-9).astype(np.int64) - 1, 0, n - 1)  # step (t_k, t_k+1]
+    theta = np.clip(rel - k, 0.0, 1.0)
+    m = int(np.bincount(k, minlength=n).max()) if len(rest) else 0
+    pos = np.arange(len(rest)) - np.searchsorted(k, k)  # place within its step
+    th = np.zeros((n, max(m, 1)))
+    tau = t0 + h * np.arange(n, dtype=np.float64)[:, None] + th  # masked slots: t_k
+    mask = np.zeros((n, max(m, 1)), bool)
+    th[k, pos], tau[k, pos], mask[k, pos] = theta, rest, True
+    return _Points(start, th[:, :m], tau[:, :m], mask[:, :m], k * m + pos)
+
+
+def _dense_solve(*, f, member_out, margin_of, params, Y0, scale, t0, h, n, B, settle, channels,
+                 metric_times, save_times, checkpoint_steps) -> FixedStepResult:  # fmt: skip
+    """`fixed_step_batch` with Tsit5 and its dense output (see there)."""
+    a, b, c = _tableau("tsit5")
+    S = len(b)  # six stages; the seventh is f at the step end (FSAL: the next step's first)
+    A = np.zeros((S, S))
+    for i, row in enumerate(a):
+        A[i, : len(row)] = row
+    A_, b_, c_ = jnp.asarray(A), jnp.asarray(b), jnp.asarray(c)
+    mp = _points(metric_times, t0, h, n) if metric_times is not None else None
+    sp = _points(save_times, t0, h, n) if save_times is not None else None
+
+    def step(t, tn, Y, K1):
+        def stage(i, ks):
+            Z = Y + h * jnp.tensordot(A_[i], ks, axes=1)
+            return ks.at[i].set(f(t + c_[i] * h, Z))
+
+        ks = jax.lax.fori_loop(1, S, stage, jnp.zeros((S,) + Y.shape, Y.dtype).at[0].set(K1))
+        Yn = Y + h * jnp.tensordot(b_, ks, axes=1)
+        return Yn, jnp.concatenate([ks, f(tn, Yn)[None]], axis=0)  # (7, B, 90)
+
+    def at_points(Y, K, theta, tau):
+        """Outputs at m times inside the step from Y with stage derivatives K."""
+        w = _tsit5_dense_weights(theta)  # (m, 7)
+        Yp = Y[None] + h * jnp.einsum("mi,ibn->mbn", w, K)
+        return jax.vmap(member_out)(tau, Yp)  # dicts of (m, B, 6), states (m, B, ...)
+
+    def take(tree, j):
+        return jax.tree.map(lambda x: x[j], tree)
+
+    def masked(x, ok):
+        return jnp.where(ok.reshape(ok.shape + (1,) * (x.ndim - ok.ndim)), x, jnp.nan)
+
+    out0, ys0 = member_out(t0, Y0)
+    margin0 = margin_of(ys0, out0)
+    live0 = jnp.all(jnp.isfinite(Y0), axis=-1) & (margin0 > 0.0)
+    status0 = jnp.where(live0, STATUS_OK,
+                        jnp.where(~(margin0 > 0.0), STATUS_STROKE, STATUS_NONFINITE))  # fmt: skip
+    acc0 = {}
+    if mp is not None:
+        acc0 = _metrics_init(B)
+        if mp.start:
+            acc0 = _metrics_update(acc0, t0, settle, out0, ys0, params, live0)
+    K0 = f(t0, Y0)
+
+    def body(carry, xs):
+        Y, K1, live, status, t_end, acc = carry
+        k, mx, sx = xs
+        t, tn = t0 + k * h, t0 + (k + 1) * h
+        Yn, K = step(t, tn, Y, K1)
+        finite = jnp.all(jnp.isfinite(Yn), axis=-1)
+        inside = margin_of(State.from_flat(Yn * scale), None) > 0.0
+        ok = live & finite & inside  # the whole step is kept or dropped
+        newly = live & ~ok
+        status = jnp.where(newly, jnp.where(finite, STATUS_STROKE, STATUS_NONFINITE), status)
+        t_end = jnp.where(ok, tn, t_end)
+        if mp is not None and mp.m:
+            theta, tau, mask = mx
+            outs, ys = at_points(Y, K, theta, tau)
+            for j in range(mp.m):
+                acc = _metrics_update(acc, tau[j], settle, take(outs, j), take(ys, j), params,
+                                      ok & mask[j])  # fmt: skip
+        rec = None
+        if sp is not None and sp.m:
+            theta, tau, mask = sx
+            outs, _ = at_points(Y, K, theta, tau)
+            rec = {ch: masked(outs[ch], mask[:, None] & ok[None, :]) for ch in channels}
+        Y = jnp.where(ok[:, None], Yn, Y)
+        K1 = jnp.where(ok[:, None], K[-1], K1)
+        return (Y, K1, ok, status, t_end, acc), rec
+
+    def table(p):
+        if p is None or not p.m:
+            return None
+        return tuple(jnp.asarray(x) for x in (p.theta, p.tau, p.mask))
+
+    carry0 = (Y0, K0, live0, status0.astype(jnp.int32), jnp.full((B,), t0), acc0)
+    fn = jax.checkpoint(body) if checkpoint_steps else body
+    xs = (jnp.arange(n), table(mp), table(sp))
+    carry, recs = jax.lax.scan(fn, carry0, xs)
+    Y, _, _, status, t_end, acc = carry
+    chans, ts = {}, jnp.zeros((0,))
+    if sp is not None:
+        ts = jnp.asarray(np.asarray(save_times, dtype=np.float64))
+        for ch in channels:
+            parts = [masked(out0[ch], live0)[:, None]] if sp.start else []
+            if sp.m:
+                r = recs[ch].reshape((n * sp.m,) + recs[ch].shape[2:])[sp.slots]  # (T', B, 6)
+                parts.append(jnp.swapaxes(r, 0, 1))
+            chans[ch] = jnp.concatenate(parts, axis=1)
+    return FixedStepResult(
+        t=ts,
+        channels=chans,
+        state=None,
+        metrics=_metrics_finish(acc) if mp is not None else {},
+        y_end=State.from_flat(Y * scale),
+        status=status,
+        t_end=t_end,
+        n_steps=n,
+    )

@@ -1,7 +1,8 @@
 """One chunk of a sweep: C parameter sets in one `jax.vmap`ped, jitted `simulate` (or, with
 `shared_step`, one `simulate_batch`, whose members share the steps: then a member's values
 depend on its chunk-mates within the tolerance, and the next paragraph holds only to that
-accuracy).
+accuracy; or, with `accuracy`, one `fixed_step_batch`: fixed Tsit5 steps, the metrics
+accumulated as it steps at the same sample times, from the dense output).
 
 The metrics are computed from the `Solution` channels inside the compiled function, so only
 a (C, n_metrics) array (and the optional, subsampled time histories) leaves it.  A member
@@ -25,12 +26,15 @@ import numpy as np
 
 from .._batch import simulate_batch
 from .._cache import enable_compilation_cache
+from .._equilibrium import equilibrium
 from .._errors import ParameterError
+from .._fixed_batch import fixed_step_batch
 from .._options import SolverOptions, without_host_callbacks
 from .._params import set_value, validate_params
+from .._segments import sample_times
 from .._simulate import simulate
 from .._status import Status
-from ._spec import BUILTIN_METRICS, SweepSpec
+from ._spec import BUILTIN_METRICS, FIXED_METHOD, SweepSpec
 
 
 def status_text(code: int, detail: str = "") -> str:
@@ -74,10 +78,11 @@ def _compile_key(spec: SweepSpec) -> tuple:
     distributions: those are arguments or host-side), so sweeps that differ only in
     those share one compile."""
     return (
-        spec.keys, float(spec.t1), float(spec.rate), float(spec.settle), float(spec.rtol),
-        int(spec.max_steps), spec.chunk, spec.shared_step, spec.gradient_names(),
+        spec.keys, float(spec.t1), float(spec.rate), float(spec.settle), spec.rtol,
+        spec.max_steps, spec.chunk, spec.shared_step, spec.gradient_names(),
         spec.history_stride,
         spec.history_channels, tuple((name, id(f)) for name, f in spec.metrics.items()),
+        spec.accuracy, spec.fixed_step,
     )  # fmt: skip
 
 
@@ -94,13 +99,23 @@ def _chunk_function(spec: SweepSpec):
     grad_names = spec.gradient_names()
     keys = spec.keys
     stride = spec.history_stride
-    options = solver_options(spec)
 
     def with_values(params, values):
         p = params
         for j, key in enumerate(keys):
             p = set_value(p, key, values[j])
         return p
+
+    if spec.accuracy is not None:
+        body = _fixed_step_body(spec, with_values)
+
+        def sweep_chunk_fixed(params, command, values):  # (the compiled computation's name)
+            with without_host_callbacks():
+                return body(params, command, values)
+
+        fn = _COMPILED[ck] = eqx.filter_jit(sweep_chunk_fixed)
+        return fn
+    options = solver_options(spec)
 
     def metrics_of(p, sol):
         m = _metrics(spec, p, sol)
@@ -155,6 +170,60 @@ def _chunk_function(spec: SweepSpec):
 
     fn = _COMPILED[ck] = eqx.filter_jit(sweep_chunk)
     return fn
+
+
+def _fixed_step_body(spec: SweepSpec, with_values):
+    """The chunk as one `fixed_step_batch` (the `accuracy` mode): Tsit5 with the step of
+    `spec.fixed_step`, metrics at the `rate` grid and histories at its `history_stride`
+    subsample (the same times as the adaptive chunks, from Tsit5's dense output),
+    per-sample gradients by forward mode (members are independent: one tangent per key,
+    shifting that key of every member, gives each member's own derivative)."""
+    ts = sample_times(0.0, float(spec.t1), float(spec.rate))
+    stride = spec.history_stride
+    hist = ts[::stride] if stride else None
+    grad_names = spec.gradient_names()
+    d = len(spec.keys)
+
+    def solve(params, command, values):
+        ps = jax.vmap(with_values, in_axes=(None, 0))(params, values)
+        y0, found = jax.vmap(equilibrium, in_axes=(0, None, None))(ps, command, 0.0)
+        y0 = jax.tree.map(lambda x: jnp.where(found.reshape((-1,) + (1,) * (x.ndim - 1)), x,
+                                              jnp.nan), y0)  # fmt: skip
+        r = fixed_step_batch(ps, command, float(spec.t1), spec.fixed_step, method=FIXED_METHOD,
+                             y0=y0, save_every=None, metrics=True, settle=float(spec.settle),
+                             metric_times=ts, save_times=hist,
+                             channels=spec.history_channels if stride else ("l_p",))  # fmt: skip
+        status = jnp.where(found, r.status, Status.INVALID_PARAMS).astype(jnp.int32)
+        return r, status
+
+    def body(params, command, values):
+        if grad_names:
+
+            def smooth(delta):
+                r, status = solve(params, command, values + delta[None, :])
+                return jnp.stack([r.metrics[g] for g in grad_names], axis=-1), (r, status)
+
+            jac, (r, status) = jax.jacfwd(smooth, has_aux=True)(jnp.zeros(d, values.dtype))
+        else:
+            r, status = solve(params, command, values)
+            jac = jnp.zeros((values.shape[0], 0, d))
+        ok = status == Status.OK
+        metrics = jnp.stack([r.metrics[k] for k in BUILTIN_METRICS], axis=-1)
+        h = float(spec.t1) / r.n_steps
+        out = {
+            "metrics": jnp.where(ok[:, None], metrics, jnp.nan),
+            "grads": jnp.where(ok[:, None, None], jac, jnp.nan),
+            # the steps kept: t1 / h for a sample that finished, those before the failure
+            "n_steps": jnp.round(r.t_end / h).astype(jnp.int32),
+            "status": status,
+            "t_end": r.t_end,
+        }
+        if stride:
+            out["history"] = jnp.concatenate([r.channels[c] for c in spec.history_channels],
+                                             axis=-1)  # fmt: skip
+        return out
+
+    return body
 
 
 class ChunkRunner:

@@ -45,6 +45,12 @@ HISTORY_CHANNELS: tuple[str, ...] = (
 DEFAULT_SETTLE = 1.0  # s
 DEFAULT_RATE = 1000.0  # Hz, the sampling of the metrics
 DEFAULT_CHUNK = 32
+DEFAULT_RTOL = 1e-6
+#: samples per chunk with `accuracy` (fixed steps): the lean loop's cost per member falls
+#: with the batch size (benchmarks/sweep_results.json, "vs_engine")
+DEFAULT_ACCURACY_CHUNK = 256
+#: the integrator of the fixed-step mode (`accuracy`): its step table and dense output
+FIXED_METHOD = "tsit5"
 
 
 class SweepError(InputError):
@@ -139,18 +145,28 @@ class SweepSpec:
       `seed`.
     - `settle`: the tracking-error metrics ignore t < settle (s).  `rate`: sample rate of
       the metrics (Hz).
-    - `chunk`: samples per vmapped batch (the last batch is padded, so one compile serves all).
+    - `chunk`: samples per vmapped batch (the last batch is padded, so one compile serves
+      all); default 32, with `accuracy` 256.
     - `shared_step`: solve each chunk with `simulate_batch` (one step size shared by the
       chunk's samples; higher throughput, measured in benchmarks/sweep_results.json, rows
       with `shared_step` true and false) instead of `jax.vmap(simulate)`.  A
       sample's values then depend on its chunk-mates within the tolerance, and a failure
       time is located to about rtol seconds; not available with gradients.
     - `max_steps`: solver step budget per sample (default 1500 per simulated second + 500).
+    - `rtol`: relative tolerance of the adaptive solver (default 1e-6; atol the same).
     - `gradients`: add d(metric)/d(key) for the smooth metrics, by forward-mode autodiff.
     - `metrics`: user metrics `{name: f(solution) -> scalar}` (jax-traceable, on one
       unbatched `Solution`); `gradient_metrics` names those to differentiate as well.
     - `history_rate`, `history_channels`: keep time histories (`rate` must be a multiple of
       `history_rate`).
+    - `accuracy`: None (default) solves each sample with the adaptive solver (`rtol`).  A
+      leg-length accuracy in metres instead runs every chunk through `fixed_step_batch`
+      (Tsit5, fixed steps): the step is `step_for_accuracy(accuracy)`, the largest step
+      measured to keep the leg lengths within `accuracy` for the reference facility and
+      the default sine command (benchmarks/matched_accuracy.json; no error control for
+      other facilities or commands).  The metrics and histories are taken at the same
+      times as in the adaptive mode (the solver's dense output).  Not with `shared_step`,
+      `rtol`, `max_steps` (they do not apply) or user `metrics` (docs/sweep.md).
     """
 
     params: Params
@@ -162,15 +178,16 @@ class SweepSpec:
     seed: int = 0
     settle: float = DEFAULT_SETTLE
     rate: float = DEFAULT_RATE
-    chunk: int = DEFAULT_CHUNK
+    chunk: int | None = None
     shared_step: bool = False
     max_steps: int | None = None
-    rtol: float = 1e-6
+    rtol: float | None = None
     gradients: bool = False
     metrics: Mapping[str, Callable[[Any], Any]] = dataclasses.field(default_factory=dict)
     gradient_metrics: tuple[str, ...] = ()
     history_rate: float | None = None
     history_channels: tuple[str, ...] = ("pose", "l_p", "dp")
+    accuracy: float | None = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -209,17 +226,29 @@ class SweepSpec:
             raise SweepError(argument="settle", value=self.settle,
                              what=f"must lie in [0, t1) s, and t1 = {self.t1:g} s: choose a "
                                   "shorter settle (0 keeps the whole run) or a longer t1")
+        set_("shared_step", bool(self.shared_step))
+        set_("metrics", dict(self.metrics))
+        fixed = self.accuracy is not None
+        if fixed:
+            self._check_accuracy()
+        if self.chunk is None:
+            set_("chunk", DEFAULT_ACCURACY_CHUNK if fixed else DEFAULT_CHUNK)
         if isinstance(self.chunk, bool) or not isinstance(self.chunk, (int, np.integer)) \
                 or self.chunk < 1:  # fmt: skip
             raise SweepError(argument="chunk", value=self.chunk, what="must be a positive integer")
         set_("chunk", int(self.chunk))
-        set_("shared_step", bool(self.shared_step))
-        if self.max_steps is None:
-            set_("max_steps", int(math.ceil(1500 * self.t1)) + 500)
-        elif self.max_steps < 1:
-            raise SweepError(argument="max_steps", value=self.max_steps,
-                             what="must be a positive integer")
-        set_("metrics", dict(self.metrics))
+        if not fixed:
+            if self.max_steps is None:
+                set_("max_steps", int(math.ceil(1500 * self.t1)) + 500)
+            elif self.max_steps < 1:
+                raise SweepError(argument="max_steps", value=self.max_steps,
+                                 what="must be a positive integer")
+            if self.rtol is None:
+                set_("rtol", DEFAULT_RTOL)
+            elif not (isinstance(self.rtol, (int, float)) and math.isfinite(self.rtol)
+                      and 0 < self.rtol < 1):  # fmt: skip
+                raise SweepError(argument="rtol", value=self.rtol,
+                                 what="must be a number between 0 and 1")
         clash = set(self.metrics) & set(BUILTIN_METRICS + ("n_steps", "status", "t_end"))
         if clash:
             raise SweepError(f"user metric names clash with built-in columns: {sorted(clash)}")
@@ -246,6 +275,49 @@ class SweepSpec:
         if bad or not self.history_channels:
             raise SweepError(f"history channels {bad or '(none)'}: use some of "
                              f"{', '.join(HISTORY_CHANNELS)}")  # fmt: skip
+
+    def _check_accuracy(self) -> None:
+        """The `accuracy` (fixed-step) mode: a positive number that the step table reaches,
+        and none of the settings that only the adaptive solver has."""
+        from .._step_table import step_for_accuracy
+
+        acc = self.accuracy
+        if isinstance(acc, bool) or not isinstance(acc, (int, float, np.floating)) \
+                or not (math.isfinite(acc) and acc > 0):  # fmt: skip
+            raise SweepError(argument="accuracy", value=acc,
+                             what="must be a positive number of metres")
+        object.__setattr__(self, "accuracy", float(acc))
+        try:
+            step_for_accuracy(self.accuracy, FIXED_METHOD)
+        except ValueError as err:
+            raise SweepError(argument="accuracy", value=acc,
+                             what=f"{err}, measured for the reference facility and sine "
+                                  "command in benchmarks/matched_accuracy.json; ask for a "
+                                  "larger accuracy or use the adaptive solver (no "
+                                  "accuracy, rtol)") from None  # fmt: skip
+        why = ("does not apply with accuracy (fixed steps from the measured step table: "
+               "no step-size control)")
+        if self.shared_step:
+            raise SweepError(argument="shared_step", what=why)
+        if self.rtol is not None:
+            raise SweepError(argument="rtol", value=self.rtol, what=why)
+        if self.max_steps is not None:
+            raise SweepError(argument="max_steps", value=self.max_steps,
+                             what=why + "; the step count is t1 / step")
+        if self.metrics:
+            raise SweepError(argument="metrics", what="user metrics are not supported with "
+                             "accuracy: they read a Solution time history, which the "
+                             "fixed-step mode does not build (it accumulates the built-in "
+                             "metrics as it steps); use the adaptive solver")  # fmt: skip
+
+    @property
+    def fixed_step(self) -> float | None:
+        """The step of the `accuracy` mode, s (`step_for_accuracy`); None when adaptive."""
+        if self.accuracy is None:
+            return None
+        from .._step_table import step_for_accuracy
+
+        return step_for_accuracy(self.accuracy, FIXED_METHOD)
 
     # --- the sample table ---------------------------------------------------------------
 
@@ -303,7 +375,7 @@ class SweepSpec:
         ).hexdigest()
         from .. import __version__
 
-        return {
+        out = {
             "version": __version__,
             "params": params_to_dict(self.params),
             "command": f"{type(self.command).__name__}:{command_hash}",
@@ -316,13 +388,18 @@ class SweepSpec:
             "rate": float(self.rate),
             "chunk": self.chunk,
             "shared_step": self.shared_step,
-            "max_steps": int(self.max_steps),
-            "rtol": float(self.rtol),
+            "max_steps": None if self.max_steps is None else int(self.max_steps),
+            "rtol": None if self.rtol is None else float(self.rtol),
             "metrics": [_fn_name(f) for f in self.metrics.items()],
             "gradients": list(self.gradient_names()),
             "history_rate": self.history_rate,
             "history_channels": list(self.history_channels) if self.history_rate else [],
         }
+        if self.accuracy is not None:  # (adaptive definitions keep their keys and hashes)
+            for key in ("shared_step", "max_steps", "rtol"):
+                del out[key]
+            out.update(accuracy=self.accuracy, method=FIXED_METHOD, step=self.fixed_step)
+        return out
 
     def definition_hash(self) -> str:
         text = json.dumps(self.definition(), sort_keys=True, default=repr)
