@@ -75,8 +75,47 @@ def test_metrics_on_the_fly(batch, command):
     np.testing.assert_allclose(m["rms_leg_error"], np.sqrt((err**2).mean(axis=(1, 2))),
                                rtol=1e-12)  # fmt: skip
     pe = np.abs(ch["pose"] - ch["cmd_pose"])[:, after].max(axis=1)
-    np.testing.assert_allclose(m["max_pose_error_x"], pe[:, 0], rtol=1e-12)
+    np.testing.assert_allclose(m["max_pose_error_x_I"], pe[:, 0], rtol=1e-12)
     np.testing.assert_allclose(m["max_abs_dp"], np.abs(ch["dp"]).max(axis=(1, 2)), rtol=1e-12)
+
+
+def test_metric_names_are_the_sweeps():
+    """The running metrics are the sweep's built-in columns, name by name and in order."""
+    from ddts_jax.sweep import BUILTIN_METRICS
+
+    assert METRIC_NAMES == BUILTIN_METRICS
+
+
+def test_dense_output_metrics_and_channels_at_given_times(batch, command, reference):
+    """`metric_times` / `save_times`: Tsit5's dense output between 5 ms steps (2.5 output
+    times per step) against the tight reference sampled at the same 2 ms grid: the
+    metrics are the sweep's `_metrics` of those samples (same definitions), to the step's
+    accuracy."""
+    from ddts_jax.sweep import SweepSpec
+    from ddts_jax.sweep._chunk import _metrics
+
+    ts = np.asarray(reference.t[0])
+    settle = 0.05
+    res = jax.jit(lambda p: fixed_step_batch(
+        p, command, T, 5e-3, method="tsit5", save_every=None, metrics=True, settle=settle,
+        metric_times=ts, save_times=ts[::5], channels=("l_p", "ldot_p", "dp")))(batch)
+    assert res.n_steps == 40 and np.all(np.asarray(res.status) == STATUS_OK)
+    np.testing.assert_array_equal(np.asarray(res.t), ts[::5])
+    spec = SweepSpec(ddts_jax.load_params(), command, T, {"hydraulics.beta_e": "grid:7e8"},
+                     settle=settle, rate=1 / DT)  # fmt: skip
+    expect = jax.vmap(lambda p, s: _metrics(spec, p, s))(batch, reference)
+    for name in METRIC_NAMES:
+        got, want = np.asarray(res.metrics[name]), np.asarray(expect[name])
+        # lengths to the step's error (5.2e-7 m over 10 s, benchmarks/matched_accuracy.json),
+        # the pressure peak (2.4e6 Pa, in the start-up transient) to 1e-3, bending to 1 %
+        tol = {"max_abs_dp": 1e-3 * np.abs(want).max(), "max_bending": 1e-2 * want.max()}
+        np.testing.assert_allclose(got, want, rtol=0, atol=tol.get(name, 1e-6), err_msg=name)
+    # the saved channels: the start-up transient (the pressures' fastest dynamics) is the
+    # hardest part for a 5 ms step: dp is 5.7e3 Pa off at 10 ms, less than 1e3 Pa from 20 ms
+    later = ts[::5] >= 0.02
+    for ch, atol, atol_later in (("l_p", 1e-6, 1e-6), ("ldot_p", 2e-4, 5e-5), ("dp", 1e4, 1e3)):
+        err = np.abs(np.asarray(res.channels[ch]) - np.asarray(getattr(reference, ch))[:, ::5])
+        assert err.max() < atol and err[:, later].max() < atol_later, (ch, err.max(axis=(0, 2)))
 
 
 def test_failures_isolated(params, command):

@@ -59,6 +59,11 @@ def test_file_and_argument_errors_need_no_jax(tmp_path):
     _no_jax_after(["simulate", "--out", str(tmp_path / "a.txt")], 2)
     _no_jax_after(["modes", "--command", str(tmp_path / "missing.toml")], 2)
     _no_jax_after(["params", "--params", str(bad)], 2)
+    sweep = ["sweep", "--t1", "1", "--vary", "hydraulics.beta_e=grid:7e8", "--out",
+             str(tmp_path / "s.parquet")]
+    for accuracy in (["--accuracy", "0"], ["--accuracy", "1e-9"],
+                     ["--accuracy", "1e-6", "--shared-step"]):
+        _no_jax_after(sweep + accuracy, 2)
 
 
 def test_import_is_light_and_changes_no_setting():

@@ -45,6 +45,35 @@ def test_cli_sweep_writes_rows_histories_and_plot(tmp_path, capsys, params, comm
     assert sorted(p.name for p in tmp_path.iterdir()) == ["h.h5", "s.parquet", "s.png"]
 
 
+def test_cli_sweep_accuracy_writes_rows_and_histories_at_the_same_times(tmp_path, capsys, params,
+                                                                         command):
+    """`--accuracy`: fixed Tsit5 steps of 5.5 ms (the table's step for 1e-6 m; 5.45 ms steps
+    over 0.3 s), histories at 50 Hz, which is not a whole number of steps: the dense
+    output gives them at the adaptive sweep's times, to the step's accuracy."""
+    out, h5 = tmp_path / "s.parquet", tmp_path / "h.h5"
+    argv = BASE + VARY + ["--n", "5", "--out", str(out), "--histories", str(h5),
+                          "--history-rate", "50", "--history-channels", "l_p,dp",
+                          "--accuracy", "1e-6"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "fixed Tsit5 steps of 5.5 ms (accuracy 1e-06 m)" in text
+    assert "5 samples, 5 ok, 0 failed" in text
+    table = pq.read_table(out)
+    assert set(table.column("n_steps").to_pylist()) == {55}
+    with h5py.File(h5) as f:
+        hist, t = f["histories"][...], f["t"][...]
+    assert hist.shape == (5, 16, 12)
+    np.testing.assert_allclose(t, np.arange(16) / 50)
+    p = ddts.set_value(params, "hydraulics.beta_e", table.column("hydraulics.beta_e")[2].as_py())
+    sol = ddts.simulate(p, command, 0.3, rate=100.0, throw=False, max_steps=950)
+    np.testing.assert_allclose(hist[2, :, :6], np.asarray(sol.l_p)[::2], rtol=0, atol=1e-6)
+    # dp: the start-up transient (first 20 ms) is the fixed step's hardest part
+    np.testing.assert_allclose(hist[2, 1:, 6:], np.asarray(sol.dp)[2::2], rtol=0, atol=1e4)
+    # a different accuracy against the finished file is refused, naming the setting
+    assert main(argv[:-1] + ["2e-6"]) == 2
+    assert "holds a different sweep (accuracy 1e-06 -> 2e-06)" in capsys.readouterr().err
+
+
 BAD = [
     (VARY[:2] + ["--vary", "servo.K_gg=uniform:1:2"],
      "unknown parameter key 'servo.K_gg' (did you mean 'servo.K_g'?)"),
@@ -67,6 +96,21 @@ BAD = [
     (VARY + ["--n", "2", "--scheduler", "tcp://127.0.0.1:9"], "--scheduler needs --engine dask"),
     (VARY + ["--n", "2", "--engine", "dask", "--scheduler", "tcp://127.0.0.1:9"],
      "cannot reach the Dask scheduler"),
+    (VARY + ["--n", "2", "--accuracy", "0"],
+     "argument --accuracy: must be a positive number of metres, got '0'"),
+    (VARY + ["--n", "2", "--accuracy=-1e-6"], "must be a positive number of metres"),
+    (VARY + ["--n", "2", "--accuracy", "fine"],
+     "argument --accuracy: expected a number of metres, got 'fine'"),
+    (VARY + ["--n", "2", "--accuracy", "inf"], "must be a positive number of metres"),
+    (VARY + ["--n", "2", "--accuracy", "1e-8"],
+     "--accuracy 1e-08: no measured step of 'tsit5' reaches 1e-08 m (best 1.14e-07 m)"),
+    (VARY + ["--n", "2", "--accuracy", "1e-6", "--shared-step"],
+     "--accuracy with --shared-step: --shared-step belongs to the adaptive solver"),
+    (VARY + ["--n", "2", "--accuracy", "1e-6", "--rtol", "1e-7"],
+     "--accuracy with --rtol: --rtol belongs to the adaptive solver"),
+    (VARY + ["--n", "2", "--accuracy", "1e-6", "--max-steps", "900"],
+     "--accuracy with --max-steps"),
+    (VARY + ["--n", "2", "--rtol", "1.5"], "argument --rtol: must lie between 0 and 1"),
 ]
 
 

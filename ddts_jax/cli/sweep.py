@@ -34,6 +34,16 @@ def _vary(text: str) -> tuple[str, str]:
     return key.strip(), dist.strip()
 
 
+def _rtol(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"must lie between 0 and 1, got {text!r}")
+    return value
+
+
 _EPILOG = """\
 distributions (--vary KEY=DIST, KEY a scalar dotted key of the parameter file):
   uniform:LO:HI            LO < HI
@@ -44,6 +54,13 @@ distributions (--vary KEY=DIST, KEY a scalar dotted key of the parameter file):
                            combined with every draw: N = n x grid size (sample i is draw
                            i // G at grid point i % G); with grids only --n defaults to 1
   samplers: random (numpy PCG64), lhs, sobol (scipy.stats.qmc, scrambled), all seeded
+
+solvers: by default every sample has its own adaptive Tsit5 step (--rtol, --max-steps), or
+  with --shared-step each chunk shares one (simulate_batch).  --accuracy METRES takes fixed
+  Tsit5 steps (fixed_step_batch) instead: the largest step of the table measured for the
+  reference facility and the default sine command (benchmarks/matched_accuracy.json) whose
+  leg-length error stays within METRES; the metrics and histories are taken at the same
+  --rate times (Tsit5's dense output).  A different --accuracy is a different sweep.
 
 results (--out FILE.parquet), one row per sample:
   sample, one column per varied key, max_leg_error, rms_leg_error (|l_p - l_c| over the
@@ -84,15 +101,29 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                         "for runs shorter than 2 s)")
     p.add_argument("--rate", metavar="HZ", type=positive_float("Hz"), default=1000.0,
                    help="sample rate of the metrics, Hz (default 1000)")
-    p.add_argument("--chunk", metavar="C", type=positive_int("--chunk"), default=32,
-                   help="samples per vmapped batch (default 32)")
+    p.add_argument("--chunk", metavar="C", type=positive_int("--chunk"), default=None,
+                   help="samples per vmapped batch (default 32; with --accuracy 256)")
+    p.add_argument("--accuracy", metavar="METRES", type=positive_float("metres"),
+                   default=None,
+                   help="solve with fixed Tsit5 steps (fixed_step_batch, several times the "
+                        "throughput, benchmarks/sweep_results.json) of the largest step "
+                        "that keeps the leg lengths within METRES, from the step table "
+                        "measured on the reference facility and the default sine command "
+                        "(benchmarks/matched_accuracy.json; a fixed step has no error control "
+                        "for other facilities or commands); metrics at the same --rate "
+                        "times; not with --shared-step, --rtol, --max-steps (default: the "
+                        "adaptive solver, --rtol)")
+    p.add_argument("--rtol", metavar="R", type=_rtol,
+                   default=None,
+                   help="relative (and absolute) tolerance of the adaptive solver "
+                        "(default 1e-6)")
     p.add_argument("--shared-step", action="store_true",
                    help="solve each chunk as one system with a shared step size "
                         "(simulate_batch): faster (benchmarks/sweep_results.json); values "
                         "then depend on the chunk within the tolerance; not with --gradients "
                         "(default: off, one adaptive step per sample)")
     p.add_argument("--max-steps", metavar="K", type=positive_int("--max-steps"), default=None,
-                   help="solver step budget per sample (default 1500 t1 + 500)")
+                   help="adaptive solver step budget per sample (default 1500 t1 + 500)")
     p.add_argument("--gradients", action="store_true",
                    help="add d(rms_leg_error)/d(key) per sample (forward-mode autodiff)")
     p.add_argument("--out", metavar="FILE.parquet", type=Path, required=True,
@@ -121,12 +152,33 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="no progress bar (there is none anyway when stderr is not a terminal)")
 
 
+def _check_accuracy(args: argparse.Namespace) -> None:
+    """`--accuracy` against the step table and the adaptive-only flags (no JAX needed)."""
+    from .._step_table import step_for_accuracy
+
+    for flag, given in (("--shared-step", args.shared_step), ("--rtol", args.rtol is not None),
+                        ("--max-steps", args.max_steps is not None)):  # fmt: skip
+        if given:
+            raise BadInput(f"--accuracy with {flag}: {flag} belongs to the adaptive solver; "
+                           "--accuracy takes fixed steps from the measured step table "
+                           "(drop one of them)")  # fmt: skip
+    try:
+        step_for_accuracy(args.accuracy)
+    except ValueError as err:
+        raise BadInput(f"--accuracy {args.accuracy:g}: {err}, measured for the reference "
+                       "facility and sine command in benchmarks/matched_accuracy.json; ask "
+                       "for a larger accuracy or leave --accuracy out (adaptive solver, "
+                       "--rtol)") from None  # fmt: skip
+
+
 def _run(args: argparse.Namespace) -> int:
     check_outputs((args.out, "output file", (".parquet",)),
                   (args.plot, "plot file", PLOT_SUFFIXES),
                   (args.histories, "histories file", (".h5", ".hdf5")))  # fmt: skip
     if args.scheduler is not None and args.engine != "dask":
         raise BadInput("--scheduler needs --engine dask")
+    if args.accuracy is not None:
+        _check_accuracy(args)
     vary: dict[str, str] = {}
     for key, dist in args.vary:
         if key in vary:
@@ -143,11 +195,15 @@ def _run(args: argparse.Namespace) -> int:
         params, command, args.t1, vary, n=args.n, sampler=args.sampler, seed=args.seed,
         settle=min(1.0, args.t1 / 2) if args.settle is None else args.settle,
         rate=args.rate, chunk=args.chunk, shared_step=args.shared_step, max_steps=args.max_steps,
-        gradients=args.gradients, history_rate=args.history_rate,
+        rtol=args.rtol, gradients=args.gradients, history_rate=args.history_rate,
         history_channels=tuple(c.strip() for c in args.history_channels.split(",") if c.strip()),
+        accuracy=args.accuracy,
     )  # fmt: skip
+    solver = (f"fixed Tsit5 steps of {spec.fixed_step * 1e3:g} ms (accuracy {spec.accuracy:g} m)"
+              if spec.accuracy is not None else f"adaptive Tsit5, rtol {spec.rtol:g}")
     print(f"ddts sweep: {spec.n_samples} samples in {spec.n_chunks} chunks of {spec.chunk}, "
-          f"t1 = {spec.t1:g} s, engine {args.engine} ({args.workers} worker(s))", flush=True)
+          f"t1 = {spec.t1:g} s, {solver}, engine {args.engine} ({args.workers} worker(s))",
+          flush=True)  # fmt: skip
     store = PartStore(spec, args.out, args.histories)
     store.check()  # a different sweep in --out is refused here, naming what differs
     if store.finished:
