@@ -612,6 +612,13 @@ def _dense_solve(*, f, member_out, margin_of, params, Y0, scale, t0, h, n, B, se
     A_, b_, c_ = jnp.asarray(A), jnp.asarray(b), jnp.asarray(c)
     mp = _points(metric_times, t0, h, n) if metric_times is not None else None
     sp = _points(save_times, t0, h, n) if save_times is not None else None
+    # one trace of the batched vector field for its three uses (the start, the stage loop,
+    # the step end): a nested jit is traced once per argument shapes (a shorter trace and
+    # lowering; XLA inlines it, so the compiled code is the same)
+    f_jit = jax.jit(f)
+
+    def f(t, Y):
+        return f_jit(jnp.asarray(t, jnp.float64), Y)  # (one argument type for every use)
 
     def step(t, tn, Y, K1):
         def stage(i, ks):

@@ -285,6 +285,11 @@ def check_physical(values: dict[str, dict[str, Any]], source: str = "<params>") 
     definite over the stroke (I_A - m_q l_c^2 > 0); coefficients, gains, damping ratios and
     filter corners non-negative, with K_f, K_g, omega_pf1, alpha and v_bw positive; a
     supply pressure, when given, positive.
+
+    Keep every rule an elementwise condition that must hold for all elements (`np.all`):
+    the sweep checks a whole chunk at once by passing arrays for its varied keys
+    (`sweep._chunk.ChunkRunner._invalid`; tests/test_sweep.py compares it with the
+    sample-by-sample check).
     """
     for key, choices in MODEL_CHOICES.items():
         value = values["model"][key]

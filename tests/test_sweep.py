@@ -65,6 +65,33 @@ def test_samplers_scale_to_each_distribution(params, command, sampler):
         assert sorted(strata) == list(range(n))
 
 
+@pytest.mark.parametrize("vary", [
+    {"servo.K_g": "normal:0.0495:0.05", "actuator.l_c": "uniform:1.5:2.5"},  # some invalid
+    {"table.I_xx": "normal:10500:20000"},  # the inertia rule takes scalars: one by one
+    {"hydraulics.beta_e": BETA},  # all valid: one check for the whole chunk
+])  # fmt: skip
+def test_invalid_samples_are_found_as_validate_params_finds_them(params, command, vary):
+    """The chunk's impossible samples (checked at once for the chunk, with arrays for the
+    varied keys, then one by one where that fails) are those `validate_params` rejects,
+    with its messages."""
+    from ddts_jax._errors import ParameterError
+    from ddts_jax.sweep._chunk import ChunkRunner
+
+    spec = SweepSpec(params, command, 1.0, vary, n=64, chunk=64, settle=0.5, seed=3)
+    values = spec.samples()
+    expect = {}
+    for i, row in enumerate(values):
+        p = params
+        for key, x in zip(spec.keys, row):
+            p = ddts.set_value(p, key, x)
+        try:
+            ddts.validate_params(p, "sample")
+        except ParameterError as err:
+            expect[i] = str(err).removeprefix("sample: ")
+    assert ChunkRunner(spec)._invalid(values) == expect
+    assert bool(expect) == ("servo.K_g" in vary or "table.I_xx" in vary)
+
+
 # --- simulation ------------------------------------------------------------------------
 
 

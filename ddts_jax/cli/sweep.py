@@ -102,7 +102,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", metavar="HZ", type=positive_float("Hz"), default=1000.0,
                    help="sample rate of the metrics, Hz (default 1000)")
     p.add_argument("--chunk", metavar="C", type=positive_int("--chunk"), default=None,
-                   help="samples per vmapped batch (default 32; with --accuracy 256)")
+                   help="samples per vmapped batch (default 32; with --accuracy 128)")
     p.add_argument("--accuracy", metavar="METRES", type=positive_float("metres"),
                    default=None,
                    help="solve with fixed Tsit5 steps (fixed_step_batch, several times the "

@@ -30,7 +30,8 @@ from .._equilibrium import equilibrium
 from .._errors import ParameterError
 from .._fixed_batch import fixed_step_batch
 from .._options import SolverOptions, without_host_callbacks
-from .._params import set_value, validate_params
+from .._params import params_to_dict, set_value
+from .._schema import check_physical, split_key
 from .._segments import sample_times
 from .._simulate import simulate
 from .._status import Status
@@ -238,23 +239,26 @@ class ChunkRunner:
         self._params = jax.tree.map(jnp.asarray, spec.params)
         self._command = jax.tree.map(lambda x: jnp.asarray(x) if eqx.is_array_like(x) else x,
                                      spec.command)  # fmt: skip
-        self._all = spec.samples()
+        self._all: np.ndarray | None = None  # the sample table, when first needed
+        self._base_dict = params_to_dict(spec.params)
 
-    def run(self, index: int) -> dict[str, Any]:
-        """Run chunk `index`; return host arrays (rows of the samples of this chunk)."""
+    def run(self, index: int, values: np.ndarray | None = None) -> dict[str, Any]:
+        """Run chunk `index`; return host arrays (rows of the samples of this chunk).
+        `values`: the chunk's rows of the sample table, when the caller has them (worker
+        processes get them with the task, so that they need not build the table: the
+        distributions' inverse CDFs import scipy.stats, ~1 s)."""
         spec = self.spec
         lo, hi = spec.chunk_range(index)
-        values = self._all[lo:hi]
+        if values is None:
+            if self._all is None:
+                self._all = spec.samples()
+            values = self._all[lo:hi]
+        values = np.asarray(values, dtype=np.float64)
+        if values.shape != (hi - lo, len(spec.keys)):
+            raise ValueError(f"chunk {index}: expected values of shape {(hi - lo, len(spec.keys))}"
+                             f", got {values.shape}")  # fmt: skip
         batch = values.copy()
-        invalid: dict[int, str] = {}
-        for i, row in enumerate(values):  # physically impossible samples are not simulated
-            p = spec.params
-            for j, key in enumerate(spec.keys):
-                p = set_value(p, key, row[j])
-            try:
-                validate_params(p, "sample")
-            except ParameterError as err:
-                invalid[i] = str(err).removeprefix("sample: ")
+        invalid = self._invalid(values)
         good = [i for i in range(len(values)) if i not in invalid]
         filler = batch[good[0]] if good else None
         if filler is None:  # the whole chunk is invalid: nothing to simulate
@@ -278,6 +282,35 @@ class ChunkRunner:
         out["values"] = values
         out["sample"] = np.arange(lo, hi, dtype=np.int64)
         return out
+
+    def _invalid(self, values: np.ndarray) -> dict[int, str]:
+        """{row: reason} of the physically impossible samples (`validate_params`), which are
+        not simulated.  The check runs on the base's `params_to_dict` with the varied
+        values put in (`validate_params` of the sample's parameters, without building
+        them).  First once for the whole chunk, the varied keys holding arrays: the rules
+        of `check_physical` are elementwise conditions that must hold everywhere, so a pass
+        means every sample passes; otherwise (a failure, or a rule that needs a scalar)
+        sample by sample, for each sample's own message."""
+        sections = [split_key(key) for key in self.spec.keys]
+
+        def check(columns) -> None:
+            d = {s: dict(v) for s, v in self._base_dict.items()}
+            for (section, name), x in zip(sections, columns):
+                d[section][name] = x
+            check_physical(d, "sample")
+
+        try:
+            check(list(np.asarray(values, dtype=np.float64).T))
+            return {}
+        except Exception:  # noqa: BLE001  (some sample fails, or a rule is scalar-only)
+            pass
+        invalid: dict[int, str] = {}
+        for i, row in enumerate(values.tolist()):
+            try:
+                check(row)
+            except ParameterError as err:
+                invalid[i] = str(err).removeprefix("sample: ")
+        return invalid
 
     def _invalid_only(self, lo, hi, values, invalid):
         spec, n = self.spec, hi - lo
@@ -321,15 +354,16 @@ def runner_for(key: str, spec: SweepSpec | bytes) -> ChunkRunner:
         return runner
 
 
-def run_chunk_task(key: str, spec_bytes: bytes, index: int,
-                   cache_dir: str | None = None) -> dict[str, Any]:  # fmt: skip
+def run_chunk_task(key: str, spec_bytes: bytes, index: int, cache_dir: str | None = None,
+                   values: np.ndarray | None = None) -> dict[str, Any]:  # fmt: skip
     """Worker entry point (process pool or Dask): run chunk `index` of a pickled spec.
-    `cache_dir`: the parent's compilation cache folder (shared by the workers)."""
+    `cache_dir`: the parent's compilation cache folder (shared by the workers); `values`:
+    the chunk's rows of the sample table (`ChunkRunner.run`)."""
     # A worker is a process of the library's own: it runs the model, which needs float64,
     # so it turns on JAX's 64-bit mode before it unpickles the spec's arrays.
     jax.config.update("jax_enable_x64", True)
     enable_compilation_cache(cache_dir)
-    return runner_for(key, spec_bytes).run(index)
+    return runner_for(key, spec_bytes).run(index, values)
 
 
 def warm_up(key: str, spec_bytes: bytes) -> int:

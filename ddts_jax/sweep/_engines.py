@@ -3,6 +3,8 @@
 Every engine runs the same `ChunkRunner` on the same chunks (same chunk size, so the same
 compiled function), so the rows are identical whichever engine computed them.  Each engine
 yields `(chunk index, results)` as chunks finish, in any order; the caller writes them.
+`map(pending, rows)` gets the chunks' rows of the sample table from `rows(index)` and sends
+them with each task (a worker then needs neither the table nor scipy.stats).
 Worker processes are *spawned* (JAX does not survive `fork`); each builds and compiles its
 chunk function once and reuses it for all its chunks.
 """
@@ -37,7 +39,7 @@ class InProcess:
     def open(self) -> None:
         pass
 
-    def map(self, pending: Sequence[int]) -> Iterator[tuple[int, dict[str, Any]]]:
+    def map(self, pending: Sequence[int], rows=None) -> Iterator[tuple[int, dict[str, Any]]]:
         runner = runner_for(self.key, self.spec)
         for index in pending:
             yield index, runner.run(index)
@@ -69,11 +71,12 @@ class ProcessPool:
                       tuple(cores) if pin else (), self.cache_dir),
         )  # fmt: skip
 
-    def map(self, pending):
+    def map(self, pending, rows=None):
         from concurrent.futures import as_completed
 
         futures = {self.pool.submit(run_chunk_task, self.key, self.spec_bytes, i,
-                                    self.cache_dir): i for i in pending}  # fmt: skip
+                                    self.cache_dir, rows and rows(i)): i
+                   for i in pending}  # fmt: skip
         for fut in as_completed(futures):
             yield futures[fut], fut.result()
 
@@ -112,13 +115,13 @@ class Dask:
             )  # fmt: skip
             self.client = Client(self.cluster)
 
-    def map(self, pending):
+    def map(self, pending, rows=None):
         from dask.distributed import as_completed
 
         futures = {}
         for i in pending:
             fut = self.client.submit(run_chunk_task, self.key, self.spec_bytes, i,
-                                     self.cache_dir, pure=False,
+                                     self.cache_dir, rows and rows(i), pure=False,
                                      key=f"ddts-sweep-{self.key}-{i}")  # fmt: skip
             futures[fut.key] = (i, fut)
         for fut in as_completed([f for _, f in futures.values()]):

@@ -93,7 +93,12 @@ def run_sweep(
 
         with tqdm(total=spec.n_samples, initial=done, unit="sample", desc="ddts sweep",
                   disable=not progress, smoothing=0.1) as bar:  # fmt: skip
-            for index, result in eng.map(pending):
+            table_rows = spec.samples()  # computed once, sent with each worker task
+
+            def rows(index):
+                return table_rows[slice(*spec.chunk_range(index))]
+
+            for index, result in eng.map(pending, rows):
                 table = table_from_chunk(spec, names, result)
                 hist = result.get("history")
                 if store is not None:

@@ -48,7 +48,7 @@ DEFAULT_CHUNK = 32
 DEFAULT_RTOL = 1e-6
 #: samples per chunk with `accuracy` (fixed steps): the lean loop's cost per member falls
 #: with the batch size (benchmarks/sweep_results.json, "vs_engine")
-DEFAULT_ACCURACY_CHUNK = 256
+DEFAULT_ACCURACY_CHUNK = 128
 #: the integrator of the fixed-step mode (`accuracy`): its step table and dense output
 FIXED_METHOD = "tsit5"
 
@@ -146,7 +146,7 @@ class SweepSpec:
     - `settle`: the tracking-error metrics ignore t < settle (s).  `rate`: sample rate of
       the metrics (Hz).
     - `chunk`: samples per vmapped batch (the last batch is padded, so one compile serves
-      all); default 32, with `accuracy` 256.
+      all); default 32, with `accuracy` 128.
     - `shared_step`: solve each chunk with `simulate_batch` (one step size shared by the
       chunk's samples; higher throughput, measured in benchmarks/sweep_results.json, rows
       with `shared_step` true and false) instead of `jax.vmap(simulate)`.  A
