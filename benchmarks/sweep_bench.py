@@ -9,9 +9,17 @@
   compile time).
 - memory: peak RSS of a fresh process running n_small and n_large samples (written to
   Parquet), t1 short; it must not grow with n.
+- vs_engine (`--vs-engine`, `sweep_vs_engine`): the fixed-step sweep (`accuracy`) against
+  its own engine, `fixed_step_batch` at B = chunk in `workers` pinned single-thread
+  processes timed after compile, for the same work (n samples of t1 s): how much of the
+  engine's throughput a whole `run_sweep(..., workers=K)` keeps, worker start-up and
+  compile included (warm compilation cache, and cold: a fresh empty DDTS_CACHE_DIR), with
+  the chunk-completion timeline that says where the rest goes.
 
 Usage: python benchmarks/sweep_bench.py [--n 1024] [--t1 2] [--mem-n 2048 16384]
-Writes benchmarks/sweep_results.json.
+       python benchmarks/sweep_bench.py --vs-engine [--vs-chunk 512 128] [--vs-adaptive]
+Writes benchmarks/sweep_results.json (`--vs-engine`: only its key "vs_engine", keeping the
+others).
 """
 
 import argparse
@@ -29,13 +37,14 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 
 
-def make_spec(n, t1, chunk, seed=0, shared_step=False):
+def make_spec(n, t1, chunk, seed=0, shared_step=False, accuracy=None):
     import ddts_jax as ddts
     from ddts_jax.sweep import SweepSpec
 
     vary = {"hydraulics.beta_e": "uniform:5e8:9e8", "friction.F_f": "normal:2000:200"}
     return SweepSpec(ddts.load_params(), ddts.load_command(), t1, vary, n=n, chunk=chunk,
-                     seed=seed, settle=min(1.0, t1 / 2), shared_step=shared_step)
+                     seed=seed, settle=min(1.0, t1 / 2), shared_step=shared_step,
+                     accuracy=accuracy)
 
 
 def throughput(n, t1, chunk, workers, shared_step=False):
@@ -69,6 +78,217 @@ def memory_child(n, t1, chunk):
                       "wall_s": wall}))
 
 
+# --- sweep against its engine (--vs-engine) ---------------------------------------------
+
+
+def _engine_child(a: dict) -> None:
+    """One engine worker: pinned to core a["core"] with one XLA thread (set before JAX
+    starts, as the sweep's workers are), compiles its engine, prints READY; on each GO runs
+    its share of the chunks (every `workers`-th, as B-member calls) and prints DONE wall."""
+    from ddts_jax._workers import WORKER_XLA_FLAGS, add_xla_flags, pin_to_core
+
+    add_xla_flags(WORKER_XLA_FLAGS)
+    pinned = pin_to_core(a["core"])
+    t = time.perf_counter()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import equinox as eqx
+    import jax.numpy as jnp
+    import numpy as np
+
+    from ddts_jax._fixed_batch import fixed_step_batch
+    from ddts_jax._params import set_value
+    from ddts_jax._segments import sample_times
+    from ddts_jax.sweep._chunk import _chunk_function
+
+    t_import = time.perf_counter() - t
+    spec = make_spec(a["n"], a["t1"], a["chunk"], seed=0, accuracy=a["accuracy"])
+    params = jax.tree.map(jnp.asarray, spec.params)
+    command = jax.tree.map(lambda x: jnp.asarray(x) if eqx.is_array_like(x) else x,
+                           spec.command)  # fmt: skip
+    table = spec.samples()
+    mine = list(range(a["core_index"], spec.n_chunks, a["workers"]))
+    chunks = []
+    for i in mine:  # padded to B = chunk, as the sweep pads its last chunk
+        v = table[slice(*spec.chunk_range(i))]
+        chunks.append(jnp.asarray(np.concatenate([v, np.repeat(v[:1], spec.chunk - len(v), 0)])))
+    kind = a["kind"]
+    if kind == "adaptive":  # the adaptive sweep's engine: its chunk function, vmap(simulate)
+        fn = _chunk_function(spec)
+        run = lambda v: fn(params, command, v)  # noqa: E731
+    else:
+        ts = sample_times(0.0, float(spec.t1), float(spec.rate))
+        dense = {"metric_times": ts} if kind == "fixed" else {}
+
+        @jax.jit
+        def engine(params, command, values):
+            def with_values(row):
+                p = params
+                for j, key in enumerate(spec.keys):
+                    p = set_value(p, key, row[j])
+                return p
+
+            r = fixed_step_batch(jax.vmap(with_values)(values), command, float(spec.t1),
+                                 spec.fixed_step, method="tsit5", save_every=None,
+                                 metrics=True, settle=float(spec.settle), **dense)  # fmt: skip
+            return r.metrics, r.status, r.t_end
+
+        run = lambda v: engine(params, command, v)  # noqa: E731
+    t = time.perf_counter()
+    jax.block_until_ready(run(chunks[0]))
+    compile_s = time.perf_counter() - t
+    print("READY " + json.dumps({"import_s": t_import, "compile_and_first_call_s": compile_s,
+                                 "chunks": len(chunks), "pinned": pinned}), flush=True)  # fmt: skip
+    for line in sys.stdin:
+        if line.strip() == "GO":
+            t = time.perf_counter()
+            for v in chunks:
+                jax.block_until_ready(run(v))
+            print(f"DONE {time.perf_counter() - t:.6f}", flush=True)
+        elif line.strip() == "EXIT":
+            return
+
+
+def _engine(n, t1, workers, chunk, accuracy, kind, rounds):
+    """(a): `workers` engine processes, timed from GO to all DONE; the best of `rounds`."""
+    import statistics
+
+    env = dict(os.environ, TF_CPP_MIN_LOG_LEVEL="3")
+    kids = []
+    for k in range(workers):
+        wargs = {"n": n, "t1": t1, "chunk": chunk, "accuracy": accuracy, "kind": kind,
+                 "core": k, "core_index": k, "workers": workers}  # fmt: skip
+        kids.append(subprocess.Popen([sys.executable, __file__, "--engine-child",
+                                      json.dumps(wargs)], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True, env=env))  # fmt: skip
+
+    def expect(kid, word):
+        for line in kid.stdout:
+            if line.startswith(word):
+                return line[len(word):].strip()
+        raise RuntimeError(f"engine worker ended before {word}")
+
+    try:
+        info = [json.loads(expect(k, "READY")) for k in kids]
+        walls = []
+        for _ in range(rounds):
+            t = time.perf_counter()
+            for k in kids:
+                k.stdin.write("GO\n")
+                k.stdin.flush()
+            own = [float(expect(k, "DONE")) for k in kids]
+            walls.append(time.perf_counter() - t)
+        for k in kids:
+            k.stdin.write("EXIT\n")
+            k.stdin.flush()
+            k.wait(timeout=60)
+    finally:
+        for k in kids:
+            if k.poll() is None:
+                k.kill()
+    wall = min(walls)
+    return {"kind": kind, "B": chunk, "processes": workers, "walls_s": walls,
+            "median_wall_s": statistics.median(walls), "wall_s": wall,
+            "per_process_last_s": own, "sim_s_per_s": n * t1 / wall, "workers": info}
+
+
+def _sweep_child(a: dict) -> None:
+    """(b): one `run_sweep` in this fresh process (its DDTS_CACHE_DIR from the parent),
+    timed around the call, with the time each chunk was stored."""
+    import tempfile
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from ddts_jax.sweep import run_sweep
+
+    spec = make_spec(a["n"], a["t1"], a["chunk"], seed=a["seed"], accuracy=a["accuracy"])
+    done = []
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        table = run_sweep(spec, Path(d) / "s.parquet", workers=a["workers"], progress=False,
+                          on_chunk=lambda i: done.append(time.perf_counter() - t))  # fmt: skip
+        wall = time.perf_counter() - t
+    ok = sum(s == "ok" for s in table.column("status").to_pylist())
+    print("RESULT " + json.dumps({"wall_s": wall, "ok": ok, "n": spec.n_samples,
+                                  "chunks": spec.n_chunks, "chunk_done_s": done}))  # fmt: skip
+
+
+def _sweep(n, t1, workers, chunk, accuracy, seed, cache_dir=None):
+    env = dict(os.environ, TF_CPP_MIN_LOG_LEVEL="3")
+    if cache_dir is not None:
+        env["DDTS_CACHE_DIR"] = str(cache_dir)
+    wargs = {"n": n, "t1": t1, "workers": workers, "chunk": chunk, "accuracy": accuracy,
+             "seed": seed}  # fmt: skip
+    p = subprocess.run([sys.executable, __file__, "--sweep-child", json.dumps(wargs)],
+                       capture_output=True, text=True, env=env, check=True)  # fmt: skip
+    line = [x for x in p.stdout.splitlines() if x.startswith("RESULT ")][-1]
+    out = json.loads(line[len("RESULT "):])
+    out["sim_s_per_s"] = n * t1 / out["wall_s"]
+    done = out["chunk_done_s"]
+    out["first_chunk_done_s"] = done[0] if done else None
+    return out
+
+
+def sweep_vs_engine(n=4096, t1=2.0, workers=2, chunk=512, accuracy=1e-6, *, cold=True,
+                    adaptive=False, adaptive_n=512, rounds=2) -> dict:
+    """The fixed-step sweep's throughput against its engine's, in one run (module docs).
+
+    (a) `fixed_step_batch` (metrics at the sweep's `rate` times, as the sweep's chunks
+    take them; also at the step ends only, `engine_step_end`, for the cost of the dense
+    output) at B = chunk in `workers` pinned processes, after compile, for n samples of
+    t1 s; (b) `run_sweep(accuracy=...)` on n samples with `workers`, wall including worker
+    start-up and compile with the compilation cache warm (a one-chunk sweep of the same
+    definition runs first), and cold (a fresh empty DDTS_CACHE_DIR) when `cold`; (c) with
+    `adaptive`, the adaptive sweep (no accuracy) against its chunk function (vmap of
+    `simulate`) on `adaptive_n` samples.  Each measurement runs in fresh processes; this
+    one never imports JAX.
+    """
+    import importlib.metadata
+    import tempfile
+
+    res = {"n": n, "t1": t1, "workers": workers, "chunk": chunk, "accuracy": accuracy,
+           "loadavg_before": os.getloadavg(), "cpus": os.cpu_count(),
+           "jax": importlib.metadata.version("jax"),
+           "commit": subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True,
+                                    text=True, cwd=HERE).stdout.strip()}  # fmt: skip
+    t0 = time.perf_counter()
+    res["engine"] = _engine(n, t1, workers, chunk, accuracy, "fixed", rounds)
+    res["engine_step_end"] = _engine(n, t1, workers, chunk, accuracy, "fixed_step_end", rounds)
+    _sweep(chunk, t1, workers, chunk, accuracy, seed=99)  # the chunk function into the cache
+    res["sweep_warm"] = _sweep(n, t1, workers, chunk, accuracy, seed=0)
+    res["sweep_warm"]["x_engine"] = res["sweep_warm"]["sim_s_per_s"] / res["engine"]["sim_s_per_s"]
+    if cold:
+        with tempfile.TemporaryDirectory() as d:
+            res["sweep_cold"] = _sweep(n, t1, workers, chunk, accuracy, seed=0, cache_dir=d)
+        res["sweep_cold"]["x_engine"] = \
+            res["sweep_cold"]["sim_s_per_s"] / res["engine"]["sim_s_per_s"]  # fmt: skip
+    if adaptive:
+        eng = _engine(adaptive_n, t1, workers, chunk, None, "adaptive", 1)
+        _sweep(chunk, t1, workers, chunk, None, seed=99)
+        sw = _sweep(adaptive_n, t1, workers, chunk, None, seed=0)
+        sw["x_engine"] = sw["sim_s_per_s"] / eng["sim_s_per_s"]
+        res["adaptive"] = {"n": adaptive_n, "engine": eng, "sweep_warm": sw,
+                           "x_fixed_sweep": res["sweep_warm"]["sim_s_per_s"]
+                           / sw["sim_s_per_s"]}  # fmt: skip
+    else:
+        res["adaptive"] = "skipped (run with --vs-adaptive: the adaptive engine and sweep " \
+                          "take several minutes more)"  # fmt: skip
+    res["wall_s"] = time.perf_counter() - t0
+    res["loadavg_after"] = os.getloadavg()
+    return res
+
+
+def write_json_key(path: Path, key: str, value) -> None:
+    """Set `key` of the JSON file at `path` (its other keys kept), atomically."""
+    data = json.loads(path.read_text()) if path.exists() else {}
+    data[key] = value
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=1024)
@@ -81,9 +301,36 @@ def main():
     ap.add_argument("--skip-memory", action="store_true")
     ap.add_argument("--out", type=Path, default=HERE / "sweep_results.json")
     ap.add_argument("--child", nargs=3, type=float, default=None)
+    ap.add_argument("--vs-engine", action="store_true",
+                    help="run sweep_vs_engine for each --vs-chunk and write key vs_engine")
+    ap.add_argument("--vs-n", type=int, default=4096)
+    ap.add_argument("--vs-t1", type=float, default=2.0)
+    ap.add_argument("--vs-workers", type=int, default=2)
+    ap.add_argument("--vs-chunk", type=int, nargs="+", default=[512])
+    ap.add_argument("--vs-accuracy", type=float, default=1e-6)
+    ap.add_argument("--vs-no-cold", action="store_true")
+    ap.add_argument("--vs-adaptive", action="store_true")
+    ap.add_argument("--engine-child", default=None)
+    ap.add_argument("--sweep-child", default=None)
     a = ap.parse_args()
     if a.child:
         return memory_child(int(a.child[0]), a.child[1], int(a.child[2]))
+    if a.engine_child:
+        return _engine_child(json.loads(a.engine_child))
+    if a.sweep_child:
+        return _sweep_child(json.loads(a.sweep_child))
+    if a.vs_engine:
+        path = a.out
+        old = json.loads(path.read_text()).get("vs_engine", {}) if path.exists() else {}
+        runs = old if isinstance(old, dict) else {}
+        for chunk in a.vs_chunk:
+            r = sweep_vs_engine(a.vs_n, a.vs_t1, a.vs_workers, chunk, a.vs_accuracy,
+                                cold=not a.vs_no_cold, adaptive=a.vs_adaptive)  # fmt: skip
+            runs[f"chunk_{chunk}"] = r
+            print(json.dumps({k: v for k, v in r.items() if k not in ("engine", "engine_step_end")}
+                             , default=str)[:2000], flush=True)  # fmt: skip
+            write_json_key(path, "vs_engine", runs)
+        return None
     import jax
 
     import ddts_jax

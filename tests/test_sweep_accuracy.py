@@ -197,3 +197,45 @@ def test_accuracy_sweep_on_dask_gives_the_same_rows(params, command):
     spec = make_spec(params, command, n=10, accuracy=ACC)
     here = run_sweep(spec, progress=False)
     assert run_sweep(spec, progress=False, engine="dask", workers=1).equals(here)
+
+
+def test_traced_chunk_function_kept_on_disk(tmp_path, params, command):
+    """`sweep._export`: the first process exports the traced chunk function, a later one
+    loads it instead of tracing; the rows are those of the traced function, bit for bit,
+    and a damaged file is ignored and written anew."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from ddts_jax.sweep import _export
+    from ddts_jax.sweep._chunk import _chunk_function, _compile_key
+
+    if not _export.available():
+        pytest.skip("jax.export serialization needs flatbuffers")
+    spec = make_spec(params, command, accuracy=ACC)
+    fn = _chunk_function(spec)
+    traced = fn.traced if isinstance(fn, _export.ExportedChunk) else fn
+    p = jax.tree.map(jnp.asarray, params)
+    c = jax.tree.map(lambda x: jnp.asarray(x) if eqx.is_array_like(x) else x, command)
+    values = jnp.asarray(spec.samples()[:CHUNK])
+    want = jax.device_get(traced(p, c, values))
+
+    def run():
+        chunk = _export.ExportedChunk(traced, _compile_key(spec), tmp_path)
+        return chunk, jax.device_get(chunk(p, c, values))
+
+    def same(got):
+        for k in want:
+            np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+
+    first, got = run()
+    assert first.loaded is False and len(list(tmp_path.glob("*.jaxexport"))) == 1
+    same(got)
+    second, got = run()
+    assert second.loaded is True
+    same(got)
+    (path,) = tmp_path.glob("*.jaxexport")
+    path.write_bytes(b"not an export")
+    third, got = run()
+    assert third.loaded is False and path.read_bytes() != b"not an export"
+    same(got)

@@ -9,7 +9,8 @@ a (C, n_metrics) array (and the optional, subsampled time histories) leaves it. 
 that fails (status != 0) gets NaN metrics and its status; the others are not affected (the
 solve is elementwise across members: their values are bit-for-bit those of a chunk without
 the failing member).  Each process keeps its compiled chunk functions in `_RUNNERS`, so a
-worker compiles once per sweep and reuses the function for every chunk.
+worker compiles once per sweep and reuses the function for every chunk; the traced function
+is also kept on disk (`_export.py`), so a later process need not trace it again.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from .._schema import check_physical, split_key
 from .._segments import sample_times
 from .._simulate import simulate
 from .._status import Status
+from ._export import maybe_exported
 from ._spec import BUILTIN_METRICS, FIXED_METHOD, SweepSpec
 
 
@@ -114,7 +116,8 @@ def _chunk_function(spec: SweepSpec):
             with without_host_callbacks():
                 return body(params, command, values)
 
-        fn = _COMPILED[ck] = eqx.filter_jit(sweep_chunk_fixed)
+        fn = _COMPILED[ck] = maybe_exported(eqx.filter_jit(sweep_chunk_fixed), ck,
+                                            bool(spec.metrics))  # fmt: skip
         return fn
     options = solver_options(spec)
 
@@ -169,7 +172,7 @@ def _chunk_function(spec: SweepSpec):
         with without_host_callbacks():  # (derivatives of the solve: `_options.py`)
             return body(params, command, values)
 
-    fn = _COMPILED[ck] = eqx.filter_jit(sweep_chunk)
+    fn = _COMPILED[ck] = maybe_exported(eqx.filter_jit(sweep_chunk), ck, bool(spec.metrics))
     return fn
 
 

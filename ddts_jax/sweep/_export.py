@@ -1,0 +1,172 @@
+"""The traced chunk function kept on disk (`jax.export`), so that a sweep process skips the
+trace.
+
+JAX's persistent compilation cache keeps the *compiled* chunk function, but finds it by the
+lowered computation, so every process still traces and lowers the model first: 2-4 s for
+a chunk function (benchmarks/sweep_results.json, "vs_engine"), paid again by each worker of
+each sweep.  Here the lowered function is serialized with `jax.export` next to that cache
+(`<cache folder>/ddts_sweep_exports/<key>.jaxexport`); a later process deserializes it
+(milliseconds), wraps it in `jax.jit` (a fraction of a second to lower) and the compile is
+a persistent-cache hit as before.  The results are those of the traced function (the
+same StableHLO; tests/test_sweep.py).
+
+The key is everything the traced computation depends on: the sweep's compile key (keys, t1,
+rates, settle, chunk, solver settings, gradients, histories), the arguments' structure,
+shapes and dtypes (not the base values, which are arguments), the static parts of the
+parameters and the command, the versions of JAX, jaxlib, equinox, diffrax, optimistix and
+lineax, and a hash of ddts_jax's own source files.  Used only when the compilation cache
+is on, the sweep has no user metrics (their code is not in the key) and `jax.export` can
+serialize (it needs the `flatbuffers` package); otherwise the chunk function is traced as
+before.  A file that cannot be read is ignored and written anew.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import equinox as eqx
+import jax
+
+from .._cache import compilation_cache_dir, enable_compilation_cache
+
+FOLDER = "ddts_sweep_exports"
+_DEPENDENCIES = ("jax", "jaxlib", "equinox", "diffrax", "optimistix", "lineax")
+_SOURCE_HASH: str | None = None
+
+
+def source_hash() -> str:
+    """sha256 of every .py file of the ddts_jax package (path and contents)."""
+    global _SOURCE_HASH
+    if _SOURCE_HASH is None:
+        root = Path(__file__).resolve().parents[1]
+        h = hashlib.sha256()
+        for path in sorted(root.rglob("*.py")):
+            h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
+        _SOURCE_HASH = h.hexdigest()
+    return _SOURCE_HASH
+
+
+def available() -> bool:
+    """Whether `jax.export` can serialize here (it imports `flatbuffers`)."""
+    try:
+        import flatbuffers  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _versions() -> dict[str, str]:
+    out = {}
+    for name in _DEPENDENCIES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "?"
+    return out
+
+
+class ExportedChunk:
+    """`fn(params, command, values)` through a `jax.export`ed copy of `traced` (the jitted
+    chunk function), loaded from or written to the export folder on the first call."""
+
+    def __init__(self, traced, compile_key: tuple, folder: Path):
+        self.traced, self.compile_key, self.folder = traced, compile_key, folder
+        self._call = None
+        self._trees = None
+        self.loaded: bool | None = None  # (after the first call) from the file or traced
+
+    def _split(self, params, command):
+        dp, sp = eqx.partition(params, eqx.is_array)
+        dc, sc = eqx.partition(command, eqx.is_array)
+        lp, tp = jax.tree.flatten(dp)
+        lc, tc = jax.tree.flatten(dc)
+        return (lp, lc), (tp, sp, tc, sc)
+
+    def _key(self, leaves, trees, values) -> str:
+        lp, lc = leaves
+        tp, sp, tc, sc = trees
+        shapes = [(tuple(x.shape), str(x.dtype)) for x in (*lp, *lc, values)]
+        text = json.dumps({
+            "compile_key": repr(self.compile_key), "trees": [str(tp), str(tc)],
+            "static": [repr(sp), repr(sc)], "shapes": shapes, "versions": _versions(),
+            "source": source_hash(), "x64": bool(jax.config.jax_enable_x64),
+            "backend": jax.default_backend(),
+        }, sort_keys=True)  # fmt: skip
+        return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+    def _prepare(self, leaves, trees, values) -> None:
+        tp, sp, tc, sc = trees
+        path = self.folder / f"{self._key(leaves, trees, values)}.jaxexport"
+        exported = None
+        try:
+            exported = jax.export.deserialize(bytearray(path.read_bytes()))
+            self.loaded = True
+        except Exception:  # noqa: BLE001  (missing, truncated, another version's format)
+            exported = None
+        if exported is None:
+            traced = self.traced
+
+            def flat(lp, lc, values):
+                params = eqx.combine(jax.tree.unflatten(tp, lp), sp)
+                command = eqx.combine(jax.tree.unflatten(tc, lc), sc)
+                return traced(params, command, values)
+
+            try:
+                exported = _export(jax.jit(flat), leaves, values)
+            except Exception:  # noqa: BLE001  (not exportable: keep tracing, as before)
+                self._call, self.loaded = self.traced, None
+                self._trees = trees
+                return
+            self.loaded = False
+            try:
+                self.folder.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+                tmp.write_bytes(exported.serialize())
+                os.replace(tmp, path)
+            except OSError:
+                pass  # a read-only cache: this process still uses its export
+        self._call = jax.jit(exported.call)
+        self._trees = trees
+
+    def __call__(self, params, command, values) -> Any:
+        leaves, trees = self._split(params, command)
+        if self._call is None:
+            self._prepare(leaves, trees, values)
+        if self._call is self.traced:
+            return self.traced(params, command, values)
+        elif str(trees[0]) != str(self._trees[0]) or str(trees[2]) != str(self._trees[2]):
+            return self.traced(params, command, values)  # (another structure: not cached)
+        return self._call(*leaves, values)
+
+
+def _export(jitted, leaves, values):
+    """`jax.export` of `jitted`; custom calls (LAPACK's, in the adaptive solver's linear
+    solves) are allowed: an export is only ever read back by the same jaxlib (its version
+    is in the key), so their lack of a cross-version guarantee does not matter."""
+    try:
+        return jax.export.export(jitted)(*leaves, values)
+    except ValueError as err:
+        if "custom calls" not in str(err):
+            raise
+    import re
+
+    text = jitted.lower(*leaves, values).as_text()
+    targets = sorted(set(re.findall(r"custom_call @([\w.$-]+)", text)))
+    checks = [jax.export.DisabledSafetyCheck.custom_call(t) for t in targets]
+    return jax.export.export(jitted, disabled_checks=checks)(*leaves, values)
+
+
+def maybe_exported(traced, compile_key: tuple, has_user_metrics: bool):
+    """`traced` behind an `ExportedChunk` where that is possible (module docs), else as is."""
+    if has_user_metrics or not available():
+        return traced
+    enable_compilation_cache()
+    folder = compilation_cache_dir()
+    if folder is None:
+        return traced
+    return ExportedChunk(traced, compile_key, Path(folder) / FOLDER)
