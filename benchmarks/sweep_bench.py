@@ -171,13 +171,13 @@ def _engine(n, t1, workers, chunk, accuracy, kind, rounds):
 
     try:
         info = [json.loads(expect(k, "READY")) for k in kids]
-        walls = []
+        walls, own = [], []
         for _ in range(rounds):
             t = time.perf_counter()
             for k in kids:
                 k.stdin.write("GO\n")
                 k.stdin.flush()
-            own = [float(expect(k, "DONE")) for k in kids]
+            own.append([float(expect(k, "DONE")) for k in kids])
             walls.append(time.perf_counter() - t)
         for k in kids:
             k.stdin.write("EXIT\n")
@@ -188,9 +188,16 @@ def _engine(n, t1, workers, chunk, accuracy, kind, rounds):
             if k.poll() is None:
                 k.kill()
     wall = min(walls)
+    # each process's own rate, its best round: their sum is what the processes deliver
+    # when a busy core does not hold the others up (a sweep's workers take chunks as they
+    # finish; this static split waits for the slowest)
+    best = [min(r[i] for r in own) for i in range(workers)]
+    capacity = sum(w["chunks"] * chunk * t1 / b for w, b in zip(info, best))
     return {"kind": kind, "B": chunk, "processes": workers, "walls_s": walls,
             "median_wall_s": statistics.median(walls), "wall_s": wall,
-            "per_process_last_s": own, "sim_s_per_s": n * t1 / wall, "workers": info}
+            "per_process_s": own, "sim_s_per_s": n * t1 / wall,
+            "capacity_sim_s_per_s": capacity, "workers": info,
+            "loadavg_after": os.getloadavg()}
 
 
 def _sweep_child(a: dict) -> None:
@@ -232,7 +239,7 @@ def _sweep(n, t1, workers, chunk, accuracy, seed, cache_dir=None):
 
 
 def sweep_vs_engine(n=4096, t1=2.0, workers=2, chunk=512, accuracy=1e-6, *, cold=True,
-                    adaptive=False, adaptive_n=512, rounds=2) -> dict:
+                    adaptive=False, adaptive_n=512, rounds=3, sweep_repeats=2) -> dict:
     """The fixed-step sweep's throughput against its engine's, in one run (module docs).
 
     (a) `fixed_step_batch` (metrics at the sweep's `rate` times, as the sweep's chunks
@@ -240,7 +247,12 @@ def sweep_vs_engine(n=4096, t1=2.0, workers=2, chunk=512, accuracy=1e-6, *, cold
     output) at B = chunk in `workers` pinned processes, after compile, for n samples of
     t1 s; (b) `run_sweep(accuracy=...)` on n samples with `workers`, wall including worker
     start-up and compile with the compilation cache warm (a one-chunk sweep of the same
-    definition runs first), and cold (a fresh empty DDTS_CACHE_DIR) when `cold`; (c) with
+    definition runs first; the best of `sweep_repeats`), and cold (a fresh empty
+    DDTS_CACHE_DIR) when `cold`.  `x_engine`: the sweep's sim-s/s over the engine's (its
+    best of `rounds`, all processes started together and timed until the last is done);
+    `x_engine_capacity`: over the sum of the engine processes' own rates (what they deliver
+    when one core is busier than the other: the sweep's workers share the chunks out as they
+    finish, the engine's fixed split waits for the slowest).  (c) with
     `adaptive`, the adaptive sweep (no accuracy) against its chunk function (vmap of
     `simulate`) on `adaptive_n` samples.  Each measurement runs in fresh processes; this
     one never imports JAX.
@@ -257,13 +269,18 @@ def sweep_vs_engine(n=4096, t1=2.0, workers=2, chunk=512, accuracy=1e-6, *, cold
     res["engine"] = _engine(n, t1, workers, chunk, accuracy, "fixed", rounds)
     res["engine_step_end"] = _engine(n, t1, workers, chunk, accuracy, "fixed_step_end", rounds)
     _sweep(chunk, t1, workers, chunk, accuracy, seed=99)  # the chunk function into the cache
-    res["sweep_warm"] = _sweep(n, t1, workers, chunk, accuracy, seed=0)
-    res["sweep_warm"]["x_engine"] = res["sweep_warm"]["sim_s_per_s"] / res["engine"]["sim_s_per_s"]
+    runs = [_sweep(n, t1, workers, chunk, accuracy, seed=0) for _ in range(sweep_repeats)]
+    res["sweep_warm"] = min(runs, key=lambda r: r["wall_s"])
+    res["sweep_warm"]["walls_s"] = [r["wall_s"] for r in runs]
+    res["sweep_warm"]["loadavg_after"] = os.getloadavg()
     if cold:
         with tempfile.TemporaryDirectory() as d:
             res["sweep_cold"] = _sweep(n, t1, workers, chunk, accuracy, seed=0, cache_dir=d)
-        res["sweep_cold"]["x_engine"] = \
-            res["sweep_cold"]["sim_s_per_s"] / res["engine"]["sim_s_per_s"]  # fmt: skip
+        res["sweep_cold"]["loadavg_after"] = os.getloadavg()
+    for key in ("sweep_warm", "sweep_cold") if cold else ("sweep_warm",):
+        r = res[key]
+        r["x_engine"] = r["sim_s_per_s"] / res["engine"]["sim_s_per_s"]
+        r["x_engine_capacity"] = r["sim_s_per_s"] / res["engine"]["capacity_sim_s_per_s"]
     if adaptive:
         eng = _engine(adaptive_n, t1, workers, chunk, None, "adaptive", 1)
         _sweep(chunk, t1, workers, chunk, None, seed=99)
