@@ -7,6 +7,7 @@ The sweeps use the definition of tests/test_sweep.py (t1 = 0.3 s, 100 Hz metrics
 4, the same keys), so the adaptive reference shares its compiled chunk function, and every
 fixed-step sweep here shares one of its own (compile time dominates)."""
 
+import equinox as eqx
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -203,7 +204,6 @@ def test_traced_chunk_function_kept_on_disk(tmp_path, params, command):
     """`sweep._export`: the first process exports the traced chunk function, a later one
     loads it instead of tracing; the rows are those of the traced function, bit for bit,
     and a damaged file is ignored and written anew."""
-    import equinox as eqx
     import jax
     import jax.numpy as jnp
 
@@ -239,3 +239,32 @@ def test_traced_chunk_function_kept_on_disk(tmp_path, params, command):
     third, got = run()
     assert third.loaded is False and path.read_bytes() != b"not an export"
     same(got)
+
+
+class _Box(eqx.Module):
+    x: object
+    mode: str = eqx.field(static=True)
+
+
+def test_exported_chunk_falls_back_for_another_static_part(tmp_path):
+    """An `ExportedChunk` serves only the structure and static parts it was exported for;
+    another (a different model choice under the same compile key) is traced as before."""
+    import jax
+    import jax.numpy as jnp
+
+    from ddts_jax.sweep import _export
+
+    if not _export.available():
+        pytest.skip("jax.export serialization needs flatbuffers")
+
+    @jax.jit
+    def traced(p, c, v):
+        return {"y": v * p.x * (2.0 if p.mode == "double" else 1.0) + c.x}
+
+    chunk = _export.ExportedChunk(traced, ("test",), tmp_path)
+    v = jnp.arange(3.0)
+    one = chunk(_Box(jnp.asarray(2.0), "single"), _Box(jnp.asarray(1.0), "c"), v)
+    assert chunk.loaded is False
+    np.testing.assert_array_equal(one["y"], v * 2.0 + 1.0)
+    two = chunk(_Box(jnp.asarray(2.0), "double"), _Box(jnp.asarray(1.0), "c"), v)
+    np.testing.assert_array_equal(two["y"], v * 4.0 + 1.0)

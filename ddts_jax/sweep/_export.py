@@ -77,7 +77,7 @@ class ExportedChunk:
     def __init__(self, traced, compile_key: tuple, folder: Path):
         self.traced, self.compile_key, self.folder = traced, compile_key, folder
         self._call = None
-        self._trees = None
+        self._signature = None  # the structure and static parts the export was made for
         self.loaded: bool | None = None  # (after the first call) from the file or traced
 
     def _split(self, params, command):
@@ -120,7 +120,6 @@ class ExportedChunk:
                 exported = _export(jax.jit(flat), leaves, values)
             except Exception:  # noqa: BLE001  (not exportable: keep tracing, as before)
                 self._call, self.loaded = self.traced, None
-                self._trees = trees
                 return
             self.loaded = False
             try:
@@ -131,16 +130,24 @@ class ExportedChunk:
             except OSError:
                 pass  # a read-only cache: this process still uses its export
         self._call = jax.jit(exported.call)
-        self._trees = trees
+
+    @staticmethod
+    def _sig(leaves, trees, values) -> tuple:
+        tp, sp, tc, sc = trees
+        shapes = tuple((tuple(x.shape), str(x.dtype)) for x in (*leaves[0], *leaves[1], values))
+        return str(tp), repr(sp), str(tc), repr(sc), shapes
 
     def __call__(self, params, command, values) -> Any:
         leaves, trees = self._split(params, command)
+        sig = self._sig(leaves, trees, values)
         if self._call is None:
+            self._signature = sig
             self._prepare(leaves, trees, values)
-        if self._call is self.traced:
+        if self._call is self.traced or sig != self._signature:
+            # (not exportable, or another structure or static part than the export's, e.g.
+            # another model choice under the same compile key: traced, as eqx.filter_jit
+            # retraces for it)
             return self.traced(params, command, values)
-        elif str(trees[0]) != str(self._trees[0]) or str(trees[2]) != str(self._trees[2]):
-            return self.traced(params, command, values)  # (another structure: not cached)
         return self._call(*leaves, values)
 
 
