@@ -117,7 +117,7 @@ def _chunk_function(spec: SweepSpec):
                 return body(params, command, values)
 
         fn = _COMPILED[ck] = maybe_exported(eqx.filter_jit(sweep_chunk_fixed), ck,
-                                            bool(spec.metrics))  # fmt: skip
+                                            bool(spec.metrics), "sweep_chunk_fixed")  # fmt: skip
         return fn
     options = solver_options(spec)
 

@@ -74,8 +74,9 @@ class ExportedChunk:
     """`fn(params, command, values)` through a `jax.export`ed copy of `traced` (the jitted
     chunk function), loaded from or written to the export folder on the first call."""
 
-    def __init__(self, traced, compile_key: tuple, folder: Path):
+    def __init__(self, traced, compile_key: tuple, folder: Path, name: str = "sweep_chunk"):
         self.traced, self.compile_key, self.folder = traced, compile_key, folder
+        self.name = name
         self._call = None
         self._signature = None  # the structure and static parts the export was made for
         self.loaded: bool | None = None  # (after the first call) from the file or traced
@@ -129,7 +130,13 @@ class ExportedChunk:
                 os.replace(tmp, path)
             except OSError:
                 pass  # a read-only cache: this process still uses its export
-        self._call = jax.jit(exported.call)
+        def call(*args):
+            return exported.call(*args)
+
+        # the compiled computation keeps the traced function's name (jit_sweep_chunk, ...:
+        # what the compilation cache's entries and logs show)
+        call.__name__ = call.__qualname__ = self.name
+        self._call = jax.jit(call)
 
     @staticmethod
     def _sig(leaves, trees, values) -> tuple:
@@ -168,7 +175,8 @@ def _export(jitted, leaves, values):
     return jax.export.export(jitted, disabled_checks=checks)(*leaves, values)
 
 
-def maybe_exported(traced, compile_key: tuple, has_user_metrics: bool):
+def maybe_exported(traced, compile_key: tuple, has_user_metrics: bool,
+                   name: str = "sweep_chunk"):  # fmt: skip
     """`traced` behind an `ExportedChunk` where that is possible (module docs), else as is."""
     if has_user_metrics or not available():
         return traced
@@ -176,4 +184,4 @@ def maybe_exported(traced, compile_key: tuple, has_user_metrics: bool):
     folder = compilation_cache_dir()
     if folder is None:
         return traced
-    return ExportedChunk(traced, compile_key, Path(folder) / FOLDER)
+    return ExportedChunk(traced, compile_key, Path(folder) / FOLDER, name)
