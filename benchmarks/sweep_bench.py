@@ -281,6 +281,8 @@ def sweep_vs_engine(n=4096, t1=2.0, workers=2, chunk=512, accuracy=1e-6, *, cold
         r = res[key]
         r["x_engine"] = r["sim_s_per_s"] / res["engine"]["sim_s_per_s"]
         r["x_engine_capacity"] = r["sim_s_per_s"] / res["engine"]["capacity_sim_s_per_s"]
+    # the figure benchmarks/run.py tables against its target of 0.8: warm cache
+    res["ratio_to_engine"] = res["sweep_warm"]["x_engine"]
     if adaptive:
         eng = _engine(adaptive_n, t1, workers, chunk, None, "adaptive", 1)
         _sweep(chunk, t1, workers, chunk, None, seed=99)
