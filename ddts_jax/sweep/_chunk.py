@@ -1,14 +1,16 @@
 """One chunk of a sweep: C parameter sets in one `jax.vmap`ped, jitted `simulate` (or, with
 `shared_step`, one `simulate_batch`, whose members share the steps: then a member's values
 depend on its chunk-mates within the tolerance, and the next paragraph holds only to that
-accuracy).
+accuracy; or, with `accuracy`, one `fixed_step_batch`: fixed Tsit5 steps, the metrics
+accumulated as it steps at the same sample times, from the dense output).
 
 The metrics are computed from the `Solution` channels inside the compiled function, so only
 a (C, n_metrics) array (and the optional, subsampled time histories) leaves it.  A member
 that fails (status != 0) gets NaN metrics and its status; the others are not affected (the
 solve is elementwise across members: their values are bit-for-bit those of a chunk without
 the failing member).  Each process keeps its compiled chunk functions in `_RUNNERS`, so a
-worker compiles once per sweep and reuses the function for every chunk.
+worker compiles once per sweep and reuses the function for every chunk; the traced function
+is also kept on disk (`_export.py`), so a later process need not trace it again.
 """
 
 from __future__ import annotations
@@ -25,12 +27,17 @@ import numpy as np
 
 from .._batch import simulate_batch
 from .._cache import enable_compilation_cache
+from .._equilibrium import equilibrium
 from .._errors import ParameterError
+from .._fixed_batch import fixed_step_batch
 from .._options import SolverOptions, without_host_callbacks
-from .._params import set_value, validate_params
+from .._params import params_to_dict, set_value
+from .._schema import check_physical, split_key
+from .._segments import sample_times
 from .._simulate import simulate
 from .._status import Status
-from ._spec import BUILTIN_METRICS, SweepSpec
+from ._export import maybe_exported
+from ._spec import BUILTIN_METRICS, FIXED_METHOD, SweepSpec
 
 
 def status_text(code: int, detail: str = "") -> str:
@@ -74,10 +81,11 @@ def _compile_key(spec: SweepSpec) -> tuple:
     distributions: those are arguments or host-side), so sweeps that differ only in
     those share one compile."""
     return (
-        spec.keys, float(spec.t1), float(spec.rate), float(spec.settle), float(spec.rtol),
-        int(spec.max_steps), spec.chunk, spec.shared_step, spec.gradient_names(),
+        spec.keys, float(spec.t1), float(spec.rate), float(spec.settle), spec.rtol,
+        spec.max_steps, spec.chunk, spec.shared_step, spec.gradient_names(),
         spec.history_stride,
         spec.history_channels, tuple((name, id(f)) for name, f in spec.metrics.items()),
+        spec.accuracy, spec.fixed_step,
     )  # fmt: skip
 
 
@@ -94,13 +102,24 @@ def _chunk_function(spec: SweepSpec):
     grad_names = spec.gradient_names()
     keys = spec.keys
     stride = spec.history_stride
-    options = solver_options(spec)
 
     def with_values(params, values):
         p = params
         for j, key in enumerate(keys):
             p = set_value(p, key, values[j])
         return p
+
+    if spec.accuracy is not None:
+        body = _fixed_step_body(spec, with_values)
+
+        def sweep_chunk_fixed(params, command, values):  # (the compiled computation's name)
+            with without_host_callbacks():
+                return body(params, command, values)
+
+        fn = _COMPILED[ck] = maybe_exported(eqx.filter_jit(sweep_chunk_fixed), ck,
+                                            bool(spec.metrics), "sweep_chunk_fixed")  # fmt: skip
+        return fn
+    options = solver_options(spec)
 
     def metrics_of(p, sol):
         m = _metrics(spec, p, sol)
@@ -153,8 +172,62 @@ def _chunk_function(spec: SweepSpec):
         with without_host_callbacks():  # (derivatives of the solve: `_options.py`)
             return body(params, command, values)
 
-    fn = _COMPILED[ck] = eqx.filter_jit(sweep_chunk)
+    fn = _COMPILED[ck] = maybe_exported(eqx.filter_jit(sweep_chunk), ck, bool(spec.metrics))
     return fn
+
+
+def _fixed_step_body(spec: SweepSpec, with_values):
+    """The chunk as one `fixed_step_batch` (the `accuracy` mode): Tsit5 with the step of
+    `spec.fixed_step`, metrics at the `rate` grid and histories at its `history_stride`
+    subsample (the same times as the adaptive chunks, from Tsit5's dense output),
+    per-sample gradients by forward mode (members are independent: one tangent per key,
+    shifting that key of every member, gives each member's own derivative)."""
+    ts = sample_times(0.0, float(spec.t1), float(spec.rate))
+    stride = spec.history_stride
+    hist = ts[::stride] if stride else None
+    grad_names = spec.gradient_names()
+    d = len(spec.keys)
+
+    def solve(params, command, values):
+        ps = jax.vmap(with_values, in_axes=(None, 0))(params, values)
+        y0, found = jax.vmap(equilibrium, in_axes=(0, None, None))(ps, command, 0.0)
+        y0 = jax.tree.map(lambda x: jnp.where(found.reshape((-1,) + (1,) * (x.ndim - 1)), x,
+                                              jnp.nan), y0)  # fmt: skip
+        r = fixed_step_batch(ps, command, float(spec.t1), spec.fixed_step, method=FIXED_METHOD,
+                             y0=y0, save_every=None, metrics=True, settle=float(spec.settle),
+                             metric_times=ts, save_times=hist,
+                             channels=spec.history_channels if stride else ("l_p",))  # fmt: skip
+        status = jnp.where(found, r.status, Status.INVALID_PARAMS).astype(jnp.int32)
+        return r, status
+
+    def body(params, command, values):
+        if grad_names:
+
+            def smooth(delta):
+                r, status = solve(params, command, values + delta[None, :])
+                return jnp.stack([r.metrics[g] for g in grad_names], axis=-1), (r, status)
+
+            jac, (r, status) = jax.jacfwd(smooth, has_aux=True)(jnp.zeros(d, values.dtype))
+        else:
+            r, status = solve(params, command, values)
+            jac = jnp.zeros((values.shape[0], 0, d))
+        ok = status == Status.OK
+        metrics = jnp.stack([r.metrics[k] for k in BUILTIN_METRICS], axis=-1)
+        h = float(spec.t1) / r.n_steps
+        out = {
+            "metrics": jnp.where(ok[:, None], metrics, jnp.nan),
+            "grads": jnp.where(ok[:, None, None], jac, jnp.nan),
+            # the steps kept: t1 / h for a sample that finished, those before the failure
+            "n_steps": jnp.round(r.t_end / h).astype(jnp.int32),
+            "status": status,
+            "t_end": r.t_end,
+        }
+        if stride:
+            out["history"] = jnp.concatenate([r.channels[c] for c in spec.history_channels],
+                                             axis=-1)  # fmt: skip
+        return out
+
+    return body
 
 
 class ChunkRunner:
@@ -169,23 +242,26 @@ class ChunkRunner:
         self._params = jax.tree.map(jnp.asarray, spec.params)
         self._command = jax.tree.map(lambda x: jnp.asarray(x) if eqx.is_array_like(x) else x,
                                      spec.command)  # fmt: skip
-        self._all = spec.samples()
+        self._all: np.ndarray | None = None  # the sample table, when first needed
+        self._base_dict = params_to_dict(spec.params)
 
-    def run(self, index: int) -> dict[str, Any]:
-        """Run chunk `index`; return host arrays (rows of the samples of this chunk)."""
+    def run(self, index: int, values: np.ndarray | None = None) -> dict[str, Any]:
+        """Run chunk `index`; return host arrays (rows of the samples of this chunk).
+        `values`: the chunk's rows of the sample table, when the caller has them (worker
+        processes get them with the task, so that they need not build the table: the
+        distributions' inverse CDFs import scipy.stats, ~1 s)."""
         spec = self.spec
         lo, hi = spec.chunk_range(index)
-        values = self._all[lo:hi]
+        if values is None:
+            if self._all is None:
+                self._all = spec.samples()
+            values = self._all[lo:hi]
+        values = np.asarray(values, dtype=np.float64)
+        if values.shape != (hi - lo, len(spec.keys)):
+            raise ValueError(f"chunk {index}: expected values of shape {(hi - lo, len(spec.keys))}"
+                             f", got {values.shape}")  # fmt: skip
         batch = values.copy()
-        invalid: dict[int, str] = {}
-        for i, row in enumerate(values):  # physically impossible samples are not simulated
-            p = spec.params
-            for j, key in enumerate(spec.keys):
-                p = set_value(p, key, row[j])
-            try:
-                validate_params(p, "sample")
-            except ParameterError as err:
-                invalid[i] = str(err).removeprefix("sample: ")
+        invalid = self._invalid(values)
         good = [i for i in range(len(values)) if i not in invalid]
         filler = batch[good[0]] if good else None
         if filler is None:  # the whole chunk is invalid: nothing to simulate
@@ -209,6 +285,35 @@ class ChunkRunner:
         out["values"] = values
         out["sample"] = np.arange(lo, hi, dtype=np.int64)
         return out
+
+    def _invalid(self, values: np.ndarray) -> dict[int, str]:
+        """{row: reason} of the physically impossible samples (`validate_params`), which are
+        not simulated.  The check runs on the base's `params_to_dict` with the varied
+        values put in (`validate_params` of the sample's parameters, without building
+        them).  First once for the whole chunk, the varied keys holding arrays: the rules
+        of `check_physical` are elementwise conditions that must hold everywhere, so a pass
+        means every sample passes; otherwise (a failure, or a rule that needs a scalar)
+        sample by sample, for each sample's own message."""
+        sections = [split_key(key) for key in self.spec.keys]
+
+        def check(columns) -> None:
+            d = {s: dict(v) for s, v in self._base_dict.items()}
+            for (section, name), x in zip(sections, columns):
+                d[section][name] = x
+            check_physical(d, "sample")
+
+        try:
+            check(list(np.asarray(values, dtype=np.float64).T))
+            return {}
+        except Exception:  # noqa: BLE001  (some sample fails, or a rule is scalar-only)
+            pass
+        invalid: dict[int, str] = {}
+        for i, row in enumerate(values.tolist()):
+            try:
+                check(row)
+            except ParameterError as err:
+                invalid[i] = str(err).removeprefix("sample: ")
+        return invalid
 
     def _invalid_only(self, lo, hi, values, invalid):
         spec, n = self.spec, hi - lo
@@ -252,15 +357,16 @@ def runner_for(key: str, spec: SweepSpec | bytes) -> ChunkRunner:
         return runner
 
 
-def run_chunk_task(key: str, spec_bytes: bytes, index: int,
-                   cache_dir: str | None = None) -> dict[str, Any]:  # fmt: skip
+def run_chunk_task(key: str, spec_bytes: bytes, index: int, cache_dir: str | None = None,
+                   values: np.ndarray | None = None) -> dict[str, Any]:  # fmt: skip
     """Worker entry point (process pool or Dask): run chunk `index` of a pickled spec.
-    `cache_dir`: the parent's compilation cache folder (shared by the workers)."""
+    `cache_dir`: the parent's compilation cache folder (shared by the workers); `values`:
+    the chunk's rows of the sample table (`ChunkRunner.run`)."""
     # A worker is a process of the library's own: it runs the model, which needs float64,
     # so it turns on JAX's 64-bit mode before it unpickles the spec's arrays.
     jax.config.update("jax_enable_x64", True)
     enable_compilation_cache(cache_dir)
-    return runner_for(key, spec_bytes).run(index)
+    return runner_for(key, spec_bytes).run(index, values)
 
 
 def warm_up(key: str, spec_bytes: bytes) -> int:
