@@ -125,7 +125,7 @@ def _controller_patch(kind):
             yield
             return
         pc, ic = PI_COEFFS[kind]
-        diffrax.PIDController = lambda **kw: orig(pcoeff=pc, icoeff=ic, **kw)
+        diffrax.PIDController = lambda **kw: orig(**{**kw, "pcoeff": pc, "icoeff": ic})
         try:
             yield
         finally:

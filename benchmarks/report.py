@@ -72,6 +72,14 @@ def markdown(r: dict) -> str:
         + (f"; commit {m['git_commit']}" if m.get("git_commit") else "")
         + "."
     )
+    runs = r.get("section_runs") or {}
+    later = {k: v for k, v in runs.items() if v.get("date") and v["date"] > r.get("date", "")
+             and k in r}  # fmt: skip
+    if later:
+        lines.append("")
+        lines.append("Sections rerun into this file (`run.py --update`): " + "; ".join(
+            f"`{k}` {v['date']} (commit {str(v.get('commit'))[:10]})" for k, v in later.items())
+            + ".")  # fmt: skip
     lines.append("")
 
     # ---- compile and one trajectory
@@ -105,6 +113,16 @@ def markdown(r: dict) -> str:
                 f"{span(tp['wall_s'], 1e3, ' ms')}, real-time factor "
                 f"{g(tp['real_time_factor'])} |"
             )
+        for key, label in (
+            ("single_kernel", "the same, solver loop as one XLA kernel (the CLI's setting)"),
+            ("lean_tsit5_single_kernel", "`fixed_step_batch` on one member, Tsit5 5.5 ms "
+             "(1e-6 m), one kernel, no outputs"),
+            ("lean_rk4_single_kernel", "`fixed_step_batch` on one member, RK4 3.6 ms "
+             "(1e-6 m), one kernel, no outputs"),
+        ):  # fmt: skip
+            tk = t.get(key)
+            if tk:
+                lines.append(f"| {label} | {span(tk['wall_s'], 1e3, ' ms')} |")
         lines.append(f"| compile of the 10 s trajectory (first call) | {g(t['first_call_s'])} s |")
     for meth, sp in (_get(r, "baselines", "scipy") or {}).items():
         lines.append(
@@ -117,6 +135,9 @@ def markdown(r: dict) -> str:
             f"| Numba batch drivers, first call (compile or cache load) | "
             f"{g(nbc['first_call_s'])} s, {nbc.get('threads')} threads |"
         )
+    for name, row in (_get(r, "baselines", "numba", "trajectory") or {}).items():
+        lines.append(f"| Numba {name.upper()} one {g(row['t1'])} s trajectory (one thread, "
+                     f"no outputs) | {span(row['wall_s'], 1e3, ' ms')}, {row['steps']} steps |")
     if len(lines) > head:
         lines[head:head] = ["| measurement | value |", "|---|---|"]
         lines.append("")
@@ -215,6 +236,26 @@ def markdown(r: dict) -> str:
         lines.append(
             "Sections that failed: " + ", ".join(sorted(r["errors"])) + " (see results.json)."
         )
+        lines.append("")
+    mt = r.get("matched")
+    if mt and mt.get("rows"):
+        lines.append(
+            f"Throughput at matched accuracy (B = {mt['B_per_process']} per process, "
+            f"{mt['processes']} pinned processes, {g(mt['t1'])} s, medians of {mt['rounds']} "
+            "interleaved rounds; Numba on both cores; SciPy RK45 one process per core; "
+            "errors over 10 s in `benchmarks/matched_accuracy.json`):")
+        lines.append("")
+        lines.append("| method | sim-s/s | x Numba RK4 | x Numba DP5 | x SciPy RK45 |")
+        lines.append("|---|---:|---:|---:|---:|")
+        for name, row in mt["rows"].items():
+            lines.append(f"| {name} | {g(row['sim_s_per_s'])} | {g(row['x_numba_rk4'], 3)} | "
+                         f"{g(row['x_numba_dp5'], 3)} | {g(row['x_scipy_rk45_2proc'])} |")
+        lines.append("")
+    sw = r.get("sweep")
+    if sw and "ratio_to_engine" in sw:
+        lines.append(f"`ddts sweep --accuracy` (n = {sw.get('n')}, {sw.get('workers')} workers, "
+                     f"compile included, warm cache): {g(sw['ratio_to_engine'], 3)}x its "
+                     "engine's throughput in the same run (`sweep` in the JSON).")
         lines.append("")
     tg = r.get("targets")
     if tg:

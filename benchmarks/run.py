@@ -1222,6 +1222,12 @@ def main(argv: list[str] | None = None) -> int:
         default=",".join(SECTIONS),
         help=f"comma-separated sections to run (default all: {','.join(SECTIONS)})",
     )
+    ap.add_argument(
+        "--update",
+        action="store_true",
+        help="rerun only the --only sections into the existing --out file, keeping its other "
+        "sections (each section's date and commit are recorded under 'section_runs')",
+    )
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--wargs", default="{}", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -1276,6 +1282,20 @@ def main(argv: list[str] | None = None) -> int:
         "errors": {},
     }
 
+    if args.update and args.out.exists():
+        kept = json.loads(args.out.read_text())
+        kept.setdefault("section_runs", {s: {"date": kept.get("date"),
+                                             "commit": kept.get("machine", {}).get("git_commit")}
+                                         for s in kept.get("config", {}).get("sections", [])})
+        for name in sections:  # what this run redoes
+            kept.pop(name, None)
+            kept.get("errors", {}).pop(name, None)
+        kept["load_average"] = {**kept.get("load_average", {}), "update_start":
+                                results["load_average"]["start"]}  # fmt: skip
+        kept["complete"] = False
+        results = kept
+    results.setdefault("section_runs", {})
+
     def partial(update: dict) -> None:
         results.update(update)
         write_json(args.out, results)
@@ -1296,6 +1316,9 @@ def main(argv: list[str] | None = None) -> int:
             results["errors"][name] = "".join(traceback.format_exception(exc))
             log(f"{name}: FAILED: {exc!r} (traceback in the JSON 'errors')")
         results.setdefault("section_wall_s", {})[name] = time.perf_counter() - t
+        results["section_runs"][name] = {
+            "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "commit": machine_info().get("git_commit")}  # fmt: skip
         results["load_average"][name] = list(os.getloadavg())
         write_json(args.out, results)
     results["ratios"] = derive_ratios(results)

@@ -238,7 +238,7 @@ def _sweep(n, t1, workers, chunk, accuracy, seed, cache_dir=None):
     return out
 
 
-def sweep_vs_engine(n=4096, t1=2.0, workers=2, chunk=512, accuracy=1e-6, *, cold=True,
+def sweep_vs_engine(n=4096, t1=2.0, workers=2, chunk=128, accuracy=1e-6, *, cold=True,
                     adaptive=False, adaptive_n=512, rounds=3, sweep_repeats=2) -> dict:
     """The fixed-step sweep's throughput against its engine's, in one run (module docs).
 
