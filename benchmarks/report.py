@@ -114,7 +114,7 @@ def markdown(r: dict) -> str:
                 f"{g(tp['real_time_factor'])} |"
             )
         for key, label in (
-            ("single_kernel", "the same, solver loop as one XLA kernel (the CLI's setting)"),
+            ("single_kernel", "the same, solver loop as one XLA kernel (`ddts simulate`'s setting)"),
             ("lean_tsit5_single_kernel", "`fixed_step_batch` on one member, Tsit5 5.5 ms "
              "(1e-6 m), one kernel, no outputs"),
             ("lean_rk4_single_kernel", "`fixed_step_batch` on one member, RK4 3.6 ms "

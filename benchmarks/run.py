@@ -709,7 +709,7 @@ def sec_trajectory(ctx: dict) -> dict:
                    env={"XLA_FLAGS": PAIR_XLA_FLAGS})["trajectory"]  # fmt: skip
     log(f"trajectory pinned: {p['wall_s']['median'] * 1e3:.1f} ms median")
     r["pinned"] = p
-    # the setting the CLI uses for one trajectory: the solver loop as one XLA kernel
+    # `ddts simulate`'s setting for one trajectory: the solver loop as one XLA kernel
     # (ddts_jax/_workers.py, SINGLE_KERNEL_LOOPS), unpinned as `ddts simulate` runs
     from ddts_jax._workers import SINGLE_KERNEL_LOOPS
 

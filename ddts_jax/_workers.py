@@ -15,8 +15,12 @@ which sets the cost of one trajectory (about 100 kernels per vector-field evalua
 Raising the threshold makes one 10 s `simulate` several times faster
 (`benchmarks/results.json`, `trajectory`: `single_kernel` against the default), but gains
 nothing for batches, where the dispatch is shared by the members
-(`benchmarks/matched_accuracy.json`, `xla_flags`: `small_while_loop_1e9`); so the `ddts` verbs that solve one trajectory (or a handful,
-as identification's forward-mode Jacobians) turn it on, and `ddts sweep` does not.
+(`benchmarks/matched_accuracy.json`, `xla_flags`: `small_while_loop_1e9`).  And with jaxlib
+0.10.1 reverse-mode derivatives through the solver come out wrong under it (up to 20 % off
+central differences in `tests/test_simulate.py::test_grad_matches_central_differences`,
+exact without it), so only `ddts simulate`, which simulates forward and nothing else, turns
+it on; forward solves under it agree with the default compilation
+(`tests/test_xla_settings.py`).
 
 Used by the CLI, the sweep's worker engines (`sweep/_engines.py`) and `benchmarks/run.py`.
 """
@@ -53,7 +57,8 @@ SINGLE_KERNEL_LOOPS = (
 
 def use_single_kernel_loops() -> bool:
     """Compile solver loops as one kernel on the CPU (module docs): the fast setting for
-    one trajectory, not for large batches.  It must come before JAX starts its backend
+    forward simulation of one trajectory; not for large batches, and never for gradients
+    (`jax.grad` through the solver is wrong under it with jaxlib 0.10.1).  It must come before JAX starts its backend
     (the first array); returns True when the setting is in effect for this process, False
     when it came too late or when `XLA_FLAGS` already sets `--xla_backend_extra_options`
     (the user's choice is left alone).  Equivalent to starting Python with

@@ -198,7 +198,7 @@ def test_ctrl_c_says_what_is_kept_and_how_to_resume(tmp_path):
 
     out = tmp_path / "out.parquet"
     parts = tmp_path / "out.parquet.parts"
-    argv = BASE + VARY + ["--n", "96", "--out", str(out)]
+    argv = BASE + VARY + ["--n", "960", "--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "ddts_jax", *argv],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
@@ -222,5 +222,5 @@ def test_ctrl_c_says_what_is_kept_and_how_to_resume(tmp_path):
     assert proc.returncode == 130, err
     kept = len(list(parts.glob("chunk_*.parquet")))
     line = err.strip().splitlines()[-1]
-    assert line == (f"ddts: sweep: interrupted; {kept} of 24 chunks are kept in {parts}; "
+    assert line == (f"ddts: sweep: interrupted; {kept} of 240 chunks are kept in {parts}; "
                     "rerun the same command to resume"), line

@@ -1,8 +1,9 @@
 """XLA's CPU settings (`ddts_jax/_workers.py`): single-kernel solver loops are asked for only
-before JAX starts and never over the user's own setting; the CLI asks for them for the
-verbs that solve one trajectory and not for `ddts sweep`; and a solve compiled that way
-agrees with the default compilation to the solver's accuracy (a fixed-step solve, whose
-arithmetic does not depend on step control, to rounding)."""
+before JAX starts and never over the user's own setting; the CLI asks for them only for
+`ddts simulate` (forward simulation: reverse-mode derivatives compiled that way are wrong,
+see `_workers.py`); and a forward solve compiled that way agrees with the default
+compilation to the solver's accuracy (a fixed-step solve, whose arithmetic does not depend
+on step control, to rounding)."""
 
 from __future__ import annotations
 
@@ -61,14 +62,13 @@ def test_the_users_backend_options_are_left_alone():
     assert not ok and flags == user
 
 
-def test_cli_verbs_ask_for_it_except_sweep():
+def test_only_forward_simulation_asks_for_it():
     parser = build_parser()
-    assert parser.parse_args(["simulate"])._batch is False
-    assert parser.parse_args(["identify", "--log", "x.csv", "--fit", "table.m_T",
-                              "--out", "y.toml"])._batch is False  # fmt: skip
-    args = parser.parse_args(["sweep", "--t1", "1", "--vary", "table.m_T=uniform:1:2",
-                              "--out", "s.parquet"])  # fmt: skip
-    assert args._batch is True
+    assert parser.parse_args(["simulate"])._single_kernel_loops is True
+    for argv in (["identify", "--log", "x.csv", "--fit", "table.m_T", "--out", "y.toml"],
+                 ["sweep", "--t1", "1", "--vary", "table.m_T=uniform:1:2", "--out", "s.pq"],
+                 ["modes"], ["workspace"]):  # fmt: skip
+        assert parser.parse_args(argv)._single_kernel_loops is False, argv
 
 
 _SOLVES = """

@@ -76,7 +76,7 @@ def build_parser() -> Parser:
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         spec.add_arguments(p)
-        p.set_defaults(_run=spec.run, _batch=spec.batch)
+        p.set_defaults(_run=spec.run, _single_kernel_loops=spec.single_kernel_loops)
     return parser
 
 
@@ -104,7 +104,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser = build_parser()
         args = parser.parse_args(argv)
         enable_float64()
-        if not args._batch:  # one trajectory (or a few): solver loops as one XLA kernel
+        if args._single_kernel_loops:  # one forward trajectory: the loop as one XLA kernel
             from .._workers import use_single_kernel_loops
 
             use_single_kernel_loops()

@@ -35,8 +35,9 @@ class Parser(argparse.ArgumentParser):
 
 class Subcommand(NamedTuple):
     """One verb: `add_arguments(parser)` declares its options (no heavy imports there),
-    `run(args) -> exit status` does the work.  `batch`: the verb runs large batches, so
-    XLA keeps its default loop compilation (no single-kernel loops, `_workers.py`)."""
+    `run(args) -> exit status` does the work.  `single_kernel_loops`: the verb only
+    simulates forward (no derivatives), so its solver loops may be compiled as one XLA
+    kernel (`_workers.py`)."""
 
     name: str
     help: str
@@ -44,7 +45,7 @@ class Subcommand(NamedTuple):
     epilog: str
     add_arguments: Callable[[argparse.ArgumentParser], None]
     run: Callable[[argparse.Namespace], int]
-    batch: bool = False
+    single_kernel_loops: bool = False
 
 
 def fail(message: str) -> None:

@@ -173,4 +173,5 @@ SUBCOMMAND = Subcommand(
     epilog=_EPILOG,
     add_arguments=_add_arguments,
     run=_run,
+    single_kernel_loops=True,
 )

@@ -238,5 +238,4 @@ SUBCOMMAND = Subcommand(
     epilog=_EPILOG,
     add_arguments=_add_arguments,
     run=_run,
-    batch=True,
 )
