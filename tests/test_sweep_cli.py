@@ -198,7 +198,10 @@ def test_ctrl_c_says_what_is_kept_and_how_to_resume(tmp_path):
 
     out = tmp_path / "out.parquet"
     parts = tmp_path / "out.parquet.parts"
-    argv = BASE + VARY + ["--n", "960", "--out", str(out)]
+    # long enough (240 chunks of 4 samples of 3 s) to be still running at a second Ctrl-C
+    base = list(BASE)
+    base[base.index("--t1") + 1] = "3"
+    argv = base + VARY + ["--n", "960", "--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "ddts_jax", *argv],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
