@@ -210,15 +210,38 @@ def _run(args: argparse.Namespace) -> int:
         say(f"{args.out} already holds this sweep: nothing to compute")
     elif store.done():
         say(f"resuming: {store.done()} of {spec.n_chunks} chunks already done in {store.dir}")
+    # Ctrl-C is noted by the handler and acted on when the next chunk is stored: a
+    # KeyboardInterrupt raised at an arbitrary point can land in a garbage-collector callback
+    # of JAX, where Python prints it and drops it.  A second Ctrl-C stops at once.
+    pressed: list[int] = []
+
+    def on_sigint(signum, frame):
+        if pressed:
+            raise KeyboardInterrupt
+        pressed.append(signum)
+
+    def on_chunk(index):
+        if pressed:
+            raise KeyboardInterrupt
+
+    import signal
+    import threading
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, on_sigint) if main_thread else None
     try:
         table = run_sweep(
             spec, args.out, histories=args.histories, engine=args.engine, workers=args.workers,
             scheduler=args.scheduler, progress=not args.no_progress and sys.stderr.isatty(),
+            on_chunk=on_chunk,
         )  # fmt: skip
     except KeyboardInterrupt:
         fail(f"sweep: interrupted; {store.done()} of {spec.n_chunks} chunks are kept in "
              f"{store.dir}; rerun the same command to resume")  # fmt: skip
         return 130
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGINT, previous)
     print(summary(table, spec))
     print(f"ddts: wrote {args.out}")
     if args.histories is not None:
