@@ -100,3 +100,27 @@ def branches_off():
 @pytest.fixture(scope="session")
 def y0(params, command):
     return ddts_jax.initial_state(params, command)
+
+
+@pytest.fixture
+def interrupt_second_chunk(monkeypatch):
+    """`run(spec, out)`: run a sweep into `out` with Ctrl-C (KeyboardInterrupt) raised as the
+    second chunk starts; asserts the interruption propagates and restores the runner."""
+    from ddts_jax.sweep import run_sweep
+    from ddts_jax.sweep._chunk import ChunkRunner
+
+    def run(spec, out):
+        real_run, calls = ChunkRunner.run, []
+
+        def run_then_interrupt(self, index):  # Ctrl-C in the middle of the second chunk
+            calls.append(index)
+            if len(calls) == 2:
+                raise KeyboardInterrupt
+            return real_run(self, index)
+
+        monkeypatch.setattr(ChunkRunner, "run", run_then_interrupt)
+        with pytest.raises(KeyboardInterrupt):
+            run_sweep(spec, out, progress=False)
+        monkeypatch.undo()
+
+    return run

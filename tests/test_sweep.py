@@ -188,7 +188,7 @@ def test_shared_step_with_gradients_is_not_implemented(params, command):
 
 
 def test_resume_after_interruption_gives_the_identical_file(tmp_path, base, params, command,
-                                                            monkeypatch):
+                                                            interrupt_second_chunk):
     spec = make_spec(params, command, n=10)  # 3 chunks
     ref = tmp_path / "ref.parquet"
     run_sweep(spec, ref, progress=False)
@@ -197,20 +197,7 @@ def test_resume_after_interruption_gives_the_identical_file(tmp_path, base, para
     out = tmp_path / "out.parquet"
     parts = tmp_path / "out.parquet.parts"
 
-    from ddts_jax.sweep._chunk import ChunkRunner
-
-    real_run, calls = ChunkRunner.run, []
-
-    def run_then_interrupt(self, index):  # Ctrl-C in the middle of the second chunk
-        calls.append(index)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real_run(self, index)
-
-    monkeypatch.setattr(ChunkRunner, "run", run_then_interrupt)
-    with pytest.raises(KeyboardInterrupt):
-        run_sweep(spec, out, progress=False)
-    monkeypatch.undo()
+    interrupt_second_chunk(spec, out)
     assert not out.exists() and (parts / "chunk_000000.parquet").exists()
     # a process killed while writing chunk 1 leaves a temporary file behind
     (parts / ".chunk_000001.parquet.abc.tmp").write_bytes(b"PAR1 truncated")

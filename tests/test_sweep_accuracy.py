@@ -154,26 +154,13 @@ def test_accuracy_gradients_match_finite_differences(params, command):
 
 
 def test_accuracy_resume_gives_the_identical_file_and_refuses_another_accuracy(
-        tmp_path, params, command, monkeypatch):  # fmt: skip
+        tmp_path, params, command, interrupt_second_chunk):  # fmt: skip
     spec = make_spec(params, command, n=10, accuracy=ACC)  # 3 chunks
     ref = tmp_path / "ref.parquet"
     run_sweep(spec, ref, progress=False)
     out, parts = tmp_path / "out.parquet", tmp_path / "out.parquet.parts"
 
-    from ddts_jax.sweep._chunk import ChunkRunner
-
-    real_run, calls = ChunkRunner.run, []
-
-    def run_then_interrupt(self, index):  # Ctrl-C in the middle of the second chunk
-        calls.append(index)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real_run(self, index)
-
-    monkeypatch.setattr(ChunkRunner, "run", run_then_interrupt)
-    with pytest.raises(KeyboardInterrupt):
-        run_sweep(spec, out, progress=False)
-    monkeypatch.undo()
+    interrupt_second_chunk(spec, out)
     assert (parts / "chunk_000000.parquet").exists()
     other = make_spec(params, command, n=10, accuracy=2e-6)
     with pytest.raises(SweepError, match=r"partial results of a different sweep "
