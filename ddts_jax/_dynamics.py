@@ -21,7 +21,9 @@ from jaxtyping import Array, Float
 
 from ._actuator import actuator_inertia, lateral_stiffness
 from ._kinematics import ActuatorFrames, cross
-from ._linalg import cho_solve_spd, gram, matvec, rows_dot, rows_weighted_sum, small_sum
+from ._linalg import (
+    cho_solve_spd, components, entries, gram, matvec, rows_dot, rows_weighted_sum, small_sum,
+)
 from ._params import Params
 
 A6 = Float[Array, "6"]
@@ -63,10 +65,11 @@ def table_forces(
     """C[0:6]: actuator forces (eqs 102, 107, 108), gravity (+x_I down), external load and
     the kept velocity terms m_T w x v and w x (I_T w) (eqs 80-81)."""
     tab = params.table
-    gravity = tab.m_T * tab.g * A[0]  # A^T (m_T g, 0, 0): first row of A
+    gravity = tab.m_T * tab.g * components(A)[0]  # A^T (m_T g, 0, 0): first row of A
     F_J = rows_weighted_sum(F_p, frames.J)  # sum_i F_p_i J_i
-    force = F_J[:3] + gravity + F_ext - tab.m_T * cross(omega, v_T)
-    moment = F_J[3:] + M_ext - cross(omega, matvec(tab.I_T, omega))
+    F_J3, M_J3 = jnp.split(F_J, [3])
+    force = F_J3 + gravity + F_ext - tab.m_T * cross(omega, v_T)
+    moment = M_J3 + M_ext - cross(omega, matvec(tab.I_T, omega))
     return jnp.concatenate([force, moment])
 
 
@@ -88,12 +91,13 @@ def _weighted_gram_lower(rigid, terms):
     Written per entry (each a sum over the six actuators, as additions), so nothing of
     trailing size 6 is formed and the arithmetic vectorises across a `vmap` batch.
     """
-    cols = [[G[:, j] for j in range(6)] for _, G in terms]
+    cols = [components(G, 1) for _, G in terms]
+    rigid = entries(rigid)
     S = [[None] * 6 for _ in range(6)]
     for j in range(6):
         for k in range(j + 1):
             acc = sum(w * c[j] * c[k] for (w, _), c in zip(terms, cols, strict=True))
-            S[j][k] = rigid[j, k] + small_sum(acc, 0)
+            S[j][k] = rigid[j][k] + small_sum(acc, 0)
     return S
 
 
@@ -127,7 +131,8 @@ def accelerations(
     b = act.l_c / l_p
     m_S = (I_A - m_q * act.l_c**2) / l_p**2
     S = _weighted_gram_lower(rigid, ((m_p, frames.J), (m_S, frames.Gy), (m_S, frames.Gz)))
-    rhs = C6 - rows_weighted_sum(b * C_e[:, 0], frames.Gy) - rows_weighted_sum(b * C_e[:, 1], frames.Gz)
+    C_ey, C_ez = components(C_e, 1)
+    rhs = C6 - rows_weighted_sum(b * C_ey, frames.Gy) - rows_weighted_sum(b * C_ez, frames.Gz)
     udot6 = cho_solve_spd(S, rhs)
     G_u = jnp.stack([rows_dot(frames.Gy, udot6), rows_dot(frames.Gz, udot6)], axis=-1)
     qddot_e = C_e / m_q - b[:, None] * G_u

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ._linalg import components, entries
 from ._params import Geometry, Params
 
 V3 = Float[Array, "3"]
@@ -21,7 +22,7 @@ V3 = Float[Array, "3"]
 
 def rotation_matrix(euler: V3) -> Float[Array, "3 3"]:
     """Table-to-inertial transformation A (eq 4); `euler` = (theta, psi, phi)."""
-    theta, psi, phi = euler[0], euler[1], euler[2]
+    theta, psi, phi = components(euler)
     ct, st = jnp.cos(theta), jnp.sin(theta)
     cs, ss = jnp.cos(psi), jnp.sin(psi)
     cf, sf = jnp.cos(phi), jnp.sin(phi)
@@ -39,10 +40,10 @@ def euler_rates(euler: V3, omega: V3) -> V3:
 
     Row 3 of the printed matrix has tan(phi) where tan(psi) belongs (model-notes 4.1).
     """
-    psi, phi = euler[1], euler[2]
+    _, psi, phi = components(euler)
     cf, sf = jnp.cos(phi), jnp.sin(phi)
     cs, tps = jnp.cos(psi), jnp.tan(psi)
-    wx, wy, wz = omega[0], omega[1], omega[2]
+    wx, wy, wz = components(omega)
     return jnp.stack(
         [(cf * wy - sf * wz) / cs, sf * wy + cf * wz, wx - cf * tps * wy + sf * tps * wz]
     )
@@ -50,10 +51,10 @@ def euler_rates(euler: V3, omega: V3) -> V3:
 
 def body_rates(euler: V3, euler_dot: V3) -> V3:
     """Body rates (w_x, w_y, w_z) from Euler-angle rates (eq 18)."""
-    psi, phi = euler[1], euler[2]
+    _, psi, phi = components(euler)
     cf, sf = jnp.cos(phi), jnp.sin(phi)
     cs, ss = jnp.cos(psi), jnp.sin(psi)
-    thd, psd, phd = euler_dot[0], euler_dot[1], euler_dot[2]
+    thd, psd, phd = components(euler_dot)
     return jnp.stack([phd + ss * thd, sf * psd + cs * cf * thd, cf * psd - cs * sf * thd])
 
 
@@ -66,8 +67,8 @@ def body_accelerations(euler: V3, euler_dot: V3, euler_ddot: V3) -> V3:
 
 def cross(a: Array, b: Array) -> Array:
     """Cross product over the last axis (written out: jnp.cross splits XLA fusions)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    a0, a1, a2 = components(a, -1)
+    b0, b1, b2 = components(b, -1)
     return jnp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
@@ -93,14 +94,17 @@ def _leg_components(geometry: Geometry, r_I: V3, A: Float[Array, "3 3"]):
     Written per component (no trailing axis of length 3): under `vmap` every quantity is
     then a (batch, 6) array and the arithmetic vectorises across the batch.
     """
-    ra = (geometry.r_a[:, 0], geometry.r_a[:, 1], geometry.r_a[:, 2])
+    ra = components(geometry.r_a, 1)
     f = (0.0, geometry.y_f, geometry.z_f)
-    return tuple(r_I[i] + A[i, 0] * ra[0] + A[i, 1] * ra[1] + A[i, 2] * ra[2] - f[i]
+    r, Ae = components(r_I), entries(A)
+    return tuple(r[i] + Ae[i][0] * ra[0] + Ae[i][1] * ra[1] + Ae[i][2] * ra[2] - f[i]
                  for i in range(3))  # fmt: skip
 
 
 def cross_components(a, b):
-    """a x b for vectors given as 3 components (arrays of any matching shape, or scalars)."""
+    """a x b for vectors given as 3 components (arrays of any matching shape, or scalars),
+    or as arrays with the components along the first axis."""
+    a, b = components(a), components(b)
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
@@ -121,10 +125,10 @@ def actuator_frames(params: Params, r_I: V3, A: Float[Array, "3 3"]) -> Actuator
         (None, rz * inv_rho, -ry * inv_rho),  # y_s (horizontal)
         (-rho * inv_l, rx * ry * inv_l * inv_rho, rx * rz * inv_l * inv_rho),  # z_s (up)
     )
-    ra = (g.r_a[:, 0], g.r_a[:, 1], g.r_a[:, 2])
+    ra, Ae = components(g.r_a, 1), entries(A)
     rows = []
     for ax in axes:  # T_ik = sum_m ax_m A[m, k]
-        rows.append(tuple(sum(ax[m] * A[m, k] for m in range(3) if ax[m] is not None)
+        rows.append(tuple(sum(ax[m] * Ae[m][k] for m in range(3) if ax[m] is not None)
                           for k in range(3)))  # fmt: skip
     G = [jnp.stack(row + cross_components(ra, row), axis=-1) for row in rows]
     T = jnp.stack([jnp.stack(row, axis=-1) for row in rows], axis=1)
@@ -159,16 +163,18 @@ def leg_commands(
     rddot_s = rddot_Ic + A_c (omegadot_c x r_a + omega_c x (omega_c x r_a)).
     """
     g = params.geometry
-    E, Ed, Edd = pose[3:], rate[3:], acc[3:]
+    P, R, Acc = components(pose), components(rate), components(acc)
+    E, Ed, Edd = P[3:], R[3:], Acc[3:]
     A_c = rotation_matrix(E)
     w = body_rates(E, Ed)
     wd = body_accelerations(E, Ed, Edd)
-    ra = (g.r_a[:, 0], g.r_a[:, 1], g.r_a[:, 2])
-    r_s = _leg_components(g, pose[:3], A_c)
+    ra = components(g.r_a, 1)
+    r_s = _leg_components(g, P[:3], A_c)
+    Ae = entries(A_c)
     w_x_r = cross_components(w, ra)
     a_rel = tuple(p + q for p, q in zip(cross_components(wd, ra), cross_components(w, w_x_r), strict=True))
-    rdot_s = tuple(rate[i] + sum(A_c[i, k] * w_x_r[k] for k in range(3)) for i in range(3))
-    rddot_s = tuple(acc[i] + sum(A_c[i, k] * a_rel[k] for k in range(3)) for i in range(3))
+    rdot_s = tuple(R[i] + sum(Ae[i][k] * w_x_r[k] for k in range(3)) for i in range(3))
+    rddot_s = tuple(Acc[i] + sum(Ae[i][k] * a_rel[k] for k in range(3)) for i in range(3))
     l_c = jnp.sqrt(sum(x * x for x in r_s))
     ldot_c = sum(x * v for x, v in zip(r_s, rdot_s, strict=True)) / l_c
     num = sum(v * v for v in rdot_s) + sum(x * a for x, a in zip(r_s, rddot_s, strict=True))

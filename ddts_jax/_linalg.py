@@ -7,7 +7,10 @@ sums, the same arithmetic fuses with its neighbours and vectorises across the ba
 three components) go through `small_sum`: additions, not `jnp.sum`, because a reduction is
 a kernel of its own on XLA's CPU backend (`benchmarks/vf_cost.json` counts them and times
 both forms), with a `jnp.sum` derivative (the additions' transpose would be a `pad` per
-term in reverse mode).
+term in reverse mode).  Likewise the components of a small array are taken with
+`components` (one `unstack`, transposed to one `stack`) rather than by indexing, which in
+reverse mode gives a `pad` of the whole array for every component read
+(`benchmarks/vf_cost.py`, reverse mode).
 """
 
 from __future__ import annotations
@@ -17,6 +20,35 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
+
+
+def components(x, axis: int = 0) -> tuple:
+    """The slices of `x` along `axis` as a tuple; a tuple or list is returned as it is.
+
+    The values are taken by indexing (what XLA fuses best in the forward evaluation:
+    `benchmarks/vf_cost.py`); the tangents with one `jnp.unstack`, whose reverse-mode
+    transpose is one `stack`, where indexing gives one `pad` of the whole of `x` per
+    component read."""
+    if isinstance(x, (tuple, list)):
+        return tuple(x)
+    return _components(x, axis % jnp.ndim(x))
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(1,))
+def _components(x, axis):
+    return tuple(jax.lax.index_in_dim(x, i, axis, keepdims=False) for i in range(x.shape[axis]))
+
+
+@_components.defjvp
+def _components_jvp(axis, primals, tangents):
+    (x,), (dx,) = primals, tangents
+    return _components(x, axis), tuple(jnp.unstack(dx, axis=axis))
+
+
+def entries(M) -> tuple:
+    """The entries of a matrix as nested tuples, ``entries(M)[i][k] == M[i, k]`` (taken
+    with `components`)."""
+    return tuple(components(row, 0) for row in components(M, 0))
 
 
 @partial(jax.custom_jvp, nondiff_argnums=(1,))
@@ -42,7 +74,8 @@ def matvec(M: Float[Array, "... m n"], v: Float[Array, "... n"]) -> Float[Array,
 
 def rows_dot(G: Float[Array, "i m"], x) -> Float[Array, " i"]:
     """G @ x for one row per actuator, as a sum of columns (`x`: array or scalars)."""
-    return sum(G[:, j] * x[j] for j in range(G.shape[1]))
+    cols, xs = components(G, 1), components(x, 0)
+    return sum(c * xj for c, xj in zip(cols, xs, strict=True))
 
 
 def rows_weighted_sum(w: Float[Array, " i"], G: Float[Array, "i m"]) -> Float[Array, " m"]:
@@ -75,6 +108,7 @@ def cho_solve_spd(S, b: Float[Array, " n"]) -> Float[Array, " n"]:
             for k in range(j):
                 acc = acc - L[i][k] * L[j][k]
             L[i][j] = acc * inv
+    b = components(b)
     z = [None] * n
     for i in range(n):
         acc = b[i]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 #: (field, width in the flat vector, shape) in interchange order.
@@ -75,10 +76,11 @@ class State(eqx.Module):
         v = jnp.asarray(v)
         if v.shape[-1:] != (N_STATES,):
             raise ValueError(f"a flat state has {N_STATES} entries, got shape {v.shape}")
-        fields, i = {}, 0
-        for name, width, shape in LAYOUT:
-            fields[name] = v[..., i : i + width].reshape(v.shape[:-1] + shape)
-            i += width
+        # one split (transposed to one concatenation), not a slice per field
+        cuts = np.cumsum([width for _, width, _ in LAYOUT])[:-1]
+        parts = jnp.split(v, cuts, axis=-1)
+        fields = {name: x.reshape(v.shape[:-1] + shape)
+                  for (name, _, shape), x in zip(LAYOUT, parts, strict=True)}  # fmt: skip
         return cls(**fields)
 
     @classmethod

@@ -16,7 +16,7 @@ from ._actuator import piston_force, pressure_rates
 from ._commands import AbstractCommand
 from ._dynamics import accelerations, bending_forces, table_forces
 from ._full_terms import extra_forces
-from ._linalg import matvec, rows_dot
+from ._linalg import components, entries, matvec, rows_dot
 from ._kinematics import (
     ActuatorFrames,
     cross_components,
@@ -46,15 +46,16 @@ def leg_accelerations(
     a_a = vdot + w x v + wdot x r_a + w x (w x r_a) (table axes),
     lddot_p = (|v + w x r_a|^2 + r_s . a_a - ldot_p^2) / l_p.
     """
-    vdot, wdot = udot6[:3], udot6[3:]
-    ra = (r_a[:, 0], r_a[:, 1], r_a[:, 2])
-    w_x_r = cross_components(omega, ra)
-    rdot_a = tuple(v_T[k] + w_x_r[k] for k in range(3))
-    w_x_v = cross_components(omega, v_T)
-    wd_x_r, w_x_wxr = cross_components(wdot, ra), cross_components(omega, w_x_r)
+    u = components(udot6)
+    vdot, wdot = u[:3], u[3:]
+    ra, om, v = components(r_a, 1), components(omega), components(v_T)
+    w_x_r = cross_components(om, ra)
+    rdot_a = tuple(v[k] + w_x_r[k] for k in range(3))
+    w_x_v = cross_components(om, v)
+    wd_x_r, w_x_wxr = cross_components(wdot, ra), cross_components(om, w_x_r)
     a_a = tuple(vdot[k] + w_x_v[k] + wd_x_r[k] + w_x_wxr[k] for k in range(3))
-    r_s = frames.r_s
-    r_s_T = tuple(sum(r_s[:, m] * A[m, k] for m in range(3)) for k in range(3))  # A^T r_s
+    r_s, Ae = components(frames.r_s, 1), entries(A)
+    r_s_T = tuple(sum(r_s[m] * Ae[m][k] for m in range(3)) for k in range(3))  # A^T r_s
     num = sum(rdot_a[k] ** 2 + r_s_T[k] * a_a[k] for k in range(3)) - ldot_p**2
     return num / frames.l_p
 
@@ -78,8 +79,7 @@ def evaluate(t, y: State, params: Params, command: AbstractCommand) -> tuple[Sta
     bending = params.model.bending
     A = rotation_matrix(y.euler)
     frames = actuator_frames(params, y.r_I, A)
-    u6 = jnp.concatenate([y.v_T, y.omega])
-    ldot_p = rows_dot(frames.J, u6)  # eqs 111-112
+    ldot_p = rows_dot(frames.J, components(y.v_T) + components(y.omega))  # eqs 111-112
 
     pose_c, rate_c, acc_c = command.trajectory(t)
     l_c, ldot_c, lddot_c = leg_commands(params, pose_c, rate_c, acc_c)
@@ -95,6 +95,7 @@ def evaluate(t, y: State, params: Params, command: AbstractCommand) -> tuple[Sta
         extra6, extra_e = extra_forces(params, y)
         C6, C_e = C6 + extra6, C_e + extra_e
     udot6, qddot_e = accelerations(params, frames, C6, C_e)
+    vdot, wdot = jnp.split(udot6, [3])
     lddot_p = leg_accelerations(frames, A, params.geometry.r_a, y.v_T, y.omega, udot6, ldot_p)
 
     servo = params.servo
@@ -110,8 +111,8 @@ def evaluate(t, y: State, params: Params, command: AbstractCommand) -> tuple[Sta
     dy = State(
         r_I=matvec(A, y.v_T),  # eq 1
         euler=euler_rates(y.euler, y.omega),  # eq 3
-        v_T=udot6[:3],
-        omega=udot6[3:],
+        v_T=vdot,
+        omega=wdot,
         q_e=y.qdot_e if bending else jnp.zeros((6, 2)),
         qdot_e=qddot_e,
         p1=p1dot,

@@ -114,3 +114,69 @@ def test_small_sum_is_a_sum_with_sum_derivatives():
     xb = jnp.stack([x, 2 * x])
     np.testing.assert_allclose(jax.vmap(lambda x: small_sum(x, 0))(xb), jnp.sum(xb, axis=1),
                                rtol=1e-15)  # fmt: skip
+
+
+def _primitives(jaxpr) -> set[str]:
+    import jax.extend
+
+    out = set()
+    for e in jaxpr.eqns:
+        out.add(e.primitive.name)
+        for v in e.params.values():
+            if isinstance(v, jax.extend.core.ClosedJaxpr):
+                out |= _primitives(v.jaxpr)
+            elif isinstance(v, jax.extend.core.Jaxpr):
+                out |= _primitives(v)
+    return out
+
+
+def test_components_are_slices_with_stack_transposes():
+    import jax
+    from jax.test_util import check_grads
+
+    from ddts_jax._linalg import components, entries
+
+    x = jnp.asarray(np.random.default_rng(3).normal(size=(6, 3)))
+    for axis in (0, 1, -1):
+        parts = components(x, axis)
+        assert len(parts) == x.shape[axis]
+        for i, part in enumerate(parts):
+            np.testing.assert_array_equal(part, jnp.take(x, i, axis=axis))
+    M = x[:3]
+    assert all(entries(M)[i][k] == M[i, k] for i in range(3) for k in range(3))
+    assert components((1.0, 2.0)) == (1.0, 2.0)
+
+    def f(x):  # uses every component, some twice, nonlinearly
+        a, b, c = components(x, 1)
+        return jnp.sum(jnp.sin(a) * b + c**2 * a)
+
+    check_grads(f, (x,), order=2, modes=("fwd", "rev"))
+    g = jax.vmap(jax.grad(f))(jnp.stack([x, 2 * x]))
+    np.testing.assert_allclose(g[1], jax.grad(f)(2 * x), rtol=1e-14)
+    # the point of it: reverse mode stacks the cotangents instead of padding each one
+    prims = _primitives(jax.make_jaxpr(jax.grad(f))(x).jaxpr)
+    assert "stack" in prims and "pad" not in prims
+
+
+def test_vector_field_reverse_mode_has_no_pads():
+    """Every component read in the field goes through `components` / `entries` /
+    `jnp.split`: its reverse-mode derivative holds no `pad` (each was a kernel of its own
+    reading and writing a whole array; benchmarks/README.md, "Gradients")."""
+    import jax
+
+    import ddts_jax as d
+    from ddts_jax._vector_field import vector_field
+
+    p, c = d.load_params(), d.load_command()
+    y = d.initial_state(p, c)
+    scale = d.State.typical_scale().to_flat()
+
+    def f(Y, p):
+        return vector_field(0.1, d.State.from_flat(Y * scale), (p, c)).to_flat()
+
+    Y = y.to_flat() / scale
+
+    def vjp(Y, p):
+        return jax.vjp(f, Y, p)[1](jnp.ones_like(Y))
+
+    assert "pad" not in _primitives(jax.make_jaxpr(vjp)(Y, p).jaxpr)
