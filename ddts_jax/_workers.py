@@ -99,10 +99,13 @@ def pin_to_core(core: int) -> bool:
 
 
 def init_worker(xla_flags: str, counter=None, cores: Sequence[int] = (),
-                cache_dir: str | None = None) -> None:  # fmt: skip
+                cache_dir: str | None = None, then: tuple | None = None) -> None:  # fmt: skip
     """Initializer of a spawned worker, before it imports jax: the XLA flags, a core of its
     own (the `counter`-th of `cores`, when given), and the parent's compilation cache
-    folder (`_cache.enable_compilation_cache`)."""
+    folder (`_cache.enable_compilation_cache`).  `then`: ``(module, function, args)`` to
+    call after that, e.g. a warm-up that imports and compiles while the parent prepares
+    the first task; an exception there is dropped (the first task meets it again and
+    reports it, where an initializer that raises would break a process pool)."""
     add_xla_flags(xla_flags)
     if counter is not None and cores:
         with counter.get_lock():
@@ -112,3 +115,11 @@ def init_worker(xla_flags: str, counter=None, cores: Sequence[int] = (),
     from ._cache import enable_compilation_cache
 
     enable_compilation_cache(cache_dir)
+    if then is not None:
+        import importlib
+
+        module, function, args = then
+        try:
+            getattr(importlib.import_module(module), function)(*args)
+        except Exception:  # noqa: BLE001
+            pass

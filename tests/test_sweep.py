@@ -290,3 +290,19 @@ def _affinity_after_pause(_):
 
     time.sleep(0.5)
     return _affinity(_)
+
+
+def test_worker_initializer_runs_its_warm_up_and_survives_a_failing_one(monkeypatch):
+    """`init_worker(then=...)`: the process pool's workers warm up in their initializer
+    (imports, runner, compile: `_chunk.warm_up`); a failing warm-up must not raise there
+    (it would break the pool), the first chunk meets the error again and reports it."""
+    import types
+
+    from ddts_jax._workers import init_worker
+
+    monkeypatch.setenv("XLA_FLAGS", "")
+    ns = types.SimpleNamespace(called=False)
+    init_worker("", None, (), None, then=("builtins", "setattr", (ns, "called", True)))
+    assert ns.called
+    init_worker("", None, (), None, then=("ddts_jax.sweep._chunk", "warm_up", ("k", b"x")))
+    init_worker("", None, (), None, then=("ddts_jax.no_such_module", "f", ()))

@@ -226,6 +226,12 @@ def test_traced_chunk_function_kept_on_disk(tmp_path, params, command):
     third, got = run()
     assert third.loaded is False and path.read_bytes() != b"not an export"
     same(got)
+    # a worker's warm-up: loaded and compiled ahead of the first chunk, from the shapes
+    # alone; the chunk then runs the compiled function, with the same rows
+    fourth = _export.ExportedChunk(traced, _compile_key(spec), tmp_path)
+    assert fourth.warm(p, c, jax.ShapeDtypeStruct(values.shape, values.dtype))
+    assert fourth.loaded is True and fourth._compiled is not None
+    same(jax.device_get(fourth(p, c, values)))
 
 
 class _Box(eqx.Module):

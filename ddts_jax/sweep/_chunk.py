@@ -245,6 +245,16 @@ class ChunkRunner:
         self._all: np.ndarray | None = None  # the sample table, when first needed
         self._base_dict = params_to_dict(spec.params)
 
+    def warm(self) -> bool:
+        """Compile the chunk function ahead of its first chunk (`ExportedChunk.warm`);
+        False where it is traced instead (compiled at the first chunk, as before)."""
+        from ._export import ExportedChunk
+
+        if not isinstance(self._fn, ExportedChunk):
+            return False
+        values = jax.ShapeDtypeStruct((self.spec.chunk, len(self.spec.keys)), jnp.float64)
+        return self._fn.warm(self._params, self._command, values)
+
     def run(self, index: int, values: np.ndarray | None = None) -> dict[str, Any]:
         """Run chunk `index`; return host arrays (rows of the samples of this chunk).
         `values`: the chunk's rows of the sample table, when the caller has them (worker
@@ -370,8 +380,10 @@ def run_chunk_task(key: str, spec_bytes: bytes, index: int, cache_dir: str | Non
 
 
 def warm_up(key: str, spec_bytes: bytes) -> int:
-    """Build (not yet compile) the runner in a worker; returns the process id."""
+    """Build the runner in a worker and, where its chunk function is kept on disk
+    (`_export.py`), load and compile it, without running a chunk; returns the process id."""
     import os
 
-    runner_for(key, spec_bytes)
+    jax.config.update("jax_enable_x64", True)
+    runner_for(key, spec_bytes).warm()
     return os.getpid()

@@ -12,6 +12,7 @@ chunk function once and reuses it for all its chunks.
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -49,7 +50,10 @@ class InProcess:
 
 
 class ProcessPool:
-    """`--engine local --workers K`: K spawned processes (concurrent.futures)."""
+    """`--engine local --workers K`: K spawned processes (concurrent.futures), started
+    as soon as the engine opens; each imports, builds its runner and loads and compiles the
+    chunk function (`_chunk.warm_up`) while this process builds the sample table and opens
+    the store."""
 
     def __init__(self, key: str, spec_bytes: bytes, workers: int):
         self.key, self.spec_bytes, self.workers = key, spec_bytes, workers
@@ -68,8 +72,13 @@ class ProcessPool:
             mp_context=ctx,
             initializer=init_worker,
             initargs=(WORKER_XLA_FLAGS, ctx.Value("i", 0) if pin else None,
-                      tuple(cores) if pin else (), self.cache_dir),
+                      tuple(cores) if pin else (), self.cache_dir,
+                      ("ddts_jax.sweep._chunk", "warm_up", (self.key, self.spec_bytes))),
         )  # fmt: skip
+        # the pool spawns a process per task submitted while none is idle: one small task
+        # per worker starts them all now
+        for _ in range(self.workers):
+            self.pool.submit(os.getpid)
 
     def map(self, pending, rows=None):
         from concurrent.futures import as_completed

@@ -79,6 +79,7 @@ class ExportedChunk:
         self.name = name
         self._call = None
         self._signature = None  # the structure and static parts the export was made for
+        self._compiled = None  # compiled ahead of time by `warm`
         self.loaded: bool | None = None  # (after the first call) from the file or traced
 
     def _split(self, params, command):
@@ -144,6 +145,21 @@ class ExportedChunk:
         shapes = tuple((tuple(x.shape), str(x.dtype)) for x in (*leaves[0], *leaves[1], values))
         return str(tp), repr(sp), str(tc), repr(sc), shapes
 
+    def warm(self, params, command, values) -> bool:
+        """Load (or export) and compile for arguments like these, without running: a
+        worker does this while it waits for its first chunk.  `values` may be a
+        `jax.ShapeDtypeStruct`.  Returns whether a compiled function is now ready."""
+        leaves, trees = self._split(params, command)
+        sig = self._sig(leaves, trees, values)
+        if self._call is None:
+            self._signature = sig
+            self._prepare(leaves, trees, values)
+        if self._call is self.traced or sig != self._signature:
+            return False
+        if self._compiled is None:
+            self._compiled = self._call.lower(*leaves, values).compile()
+        return True
+
     def __call__(self, params, command, values) -> Any:
         leaves, trees = self._split(params, command)
         sig = self._sig(leaves, trees, values)
@@ -155,6 +171,8 @@ class ExportedChunk:
             # another model choice under the same compile key: traced, as eqx.filter_jit
             # retraces for it)
             return self.traced(params, command, values)
+        if self._compiled is not None:
+            return self._compiled(*leaves, values)
         return self._call(*leaves, values)
 
 
