@@ -94,8 +94,22 @@ def cho_solve_spd(S, b: Float[Array, " n"]) -> Float[Array, " n"]:
     `S` is an (n, n) array or nested lists of scalars; only its lower triangle (S[i][j],
     j <= i) is read.  The loops run at trace time over the (static) size, so the result is
     straight-line elementwise code.
+
+    Derivatives are those of the solution, not of the factorization: the tangent solves
+    S dx = db - dS x with the same factor (`_spd_solve_jvp`), so neither forward nor
+    reverse mode differentiates through the Cholesky recursion (about half the
+    derivative's operations otherwise: `benchmarks/xla_cpu_costs.json`, reverse mode).
     """
     n = b.shape[-1]
+    if hasattr(S, "shape"):
+        S = entries(S)
+    lower = tuple(tuple(S[i][j] for j in range(i + 1)) for i in range(n))
+    return _spd_solve(lower, b)
+
+
+def _cholesky(S) -> list:
+    """The lower Cholesky factor (nested lists of scalars) of S given by its lower rows."""
+    n = len(S)
     L = [[None] * n for _ in range(n)]
     for j in range(n):
         acc = S[j][j]
@@ -108,7 +122,12 @@ def cho_solve_spd(S, b: Float[Array, " n"]) -> Float[Array, " n"]:
             for k in range(j):
                 acc = acc - L[i][k] * L[j][k]
             L[i][j] = acc * inv
-    b = components(b)
+    return L
+
+
+def _substitute(L, b) -> list:
+    """x with L L^T x = b (b: n scalars), by forward and back substitution."""
+    n = len(b)
     z = [None] * n
     for i in range(n):
         acc = b[i]
@@ -121,4 +140,24 @@ def cho_solve_spd(S, b: Float[Array, " n"]) -> Float[Array, " n"]:
         for k in range(i + 1, n):
             acc = acc - L[k][i] * x[k]
         x[i] = acc / L[i][i]
-    return jnp.stack(x)
+    return x
+
+
+@jax.custom_jvp
+def _spd_solve(S, b):
+    return jnp.stack(_substitute(_cholesky(S), components(b)))
+
+
+@_spd_solve.defjvp
+def _spd_solve_jvp(primals, tangents):
+    (S, b), (dS, db) = primals, tangents
+    L = _cholesky(S)
+    x = _substitute(L, components(b))
+    n = len(x)
+    dbc = tuple(jnp.unstack(db, axis=0))  # a tangent: unstack (transposed to one stack)
+
+    def dS_ij(i, j):  # the symmetric tangent from its lower triangle
+        return dS[i][j] if j <= i else dS[j][i]
+
+    rhs = [dbc[i] - sum(dS_ij(i, j) * x[j] for j in range(n)) for i in range(n)]
+    return jnp.stack(x), jnp.stack(_substitute(L, rhs))

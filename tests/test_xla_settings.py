@@ -180,3 +180,32 @@ def test_vector_field_reverse_mode_has_no_pads():
         return jax.vjp(f, Y, p)[1](jnp.ones_like(Y))
 
     assert "pad" not in _primitives(jax.make_jaxpr(vjp)(Y, p).jaxpr)
+
+
+def test_spd_solve_and_its_derivatives_against_numpy_and_finite_differences():
+    """`cho_solve_spd`: the solution against numpy's solve; its custom derivative (the
+    solution's, S dx = db - dS x, not the factorization's) against finite differences in
+    forward and reverse mode, to second order, with S given as an array or as the nested
+    lower rows the mass-matrix assembly builds."""
+    import jax
+    from jax.test_util import check_grads
+
+    from ddts_jax._linalg import cho_solve_spd
+
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(6, 6))
+    S = jnp.asarray(A @ A.T + 6 * np.eye(6))
+    b = jnp.asarray(rng.normal(size=6))
+    np.testing.assert_allclose(cho_solve_spd(S, b), np.linalg.solve(S, b), rtol=1e-12)
+    check_grads(cho_solve_spd, (S, b), order=2, modes=("fwd", "rev"))
+
+    def nested(S, b):  # only the lower triangle is passed (and so only it is differentiated)
+        low = [[S[i, j] if j <= i else None for j in range(6)] for i in range(6)]
+        return cho_solve_spd(low, b)
+
+    np.testing.assert_allclose(nested(S, b), np.linalg.solve(S, b), rtol=1e-12)
+    check_grads(nested, (S, b), order=2, modes=("fwd", "rev"))
+    # under vmap, as in a batch
+    Sb, bb = jnp.stack([S, 2 * S]), jnp.stack([b, -b])
+    np.testing.assert_allclose(jax.vmap(cho_solve_spd)(Sb, bb),
+                               np.linalg.solve(Sb, bb[..., None])[..., 0], rtol=1e-12)  # fmt: skip
