@@ -158,4 +158,5 @@ def make_engine(engine: str, key: str, spec, spec_bytes: bytes, workers: int,
         return Dask(key, spec_bytes, workers, scheduler)
     if workers == 1:
         return InProcess(key, spec, spec_bytes)
-    return ProcessPool(key, spec_bytes, workers)
+    # no more processes than chunks (each starts, imports and compiles before its first)
+    return ProcessPool(key, spec_bytes, min(workers, max(1, spec.n_chunks)))
