@@ -60,6 +60,14 @@ def test_samplers_scale_to_each_distribution(params, command, sampler):
     assert stats.kstest(np.log(x[:, 2] / 5000) / 0.1, "norm").pvalue > 1e-3
     assert np.all((x[:, 3] >= 0) & (x[:, 3] <= 2e-11))
     assert stats.kstest(x[:, 3], stats.truncnorm(-2, 2, loc=1e-11, scale=5e-12).cdf).pvalue > 1e-3
+    # the inverse CDFs are scipy.stats' own, bit for bit (samples of a resumed sweep and of
+    # earlier releases are unchanged)
+    u = np.random.default_rng(1).random((n, 4))
+    spec = SweepSpec(params, command, 2.0, vary, n=n, seed=1)
+    np.testing.assert_array_equal(spec.vary["friction.F_f"].ppf(u[:, 1]),
+                                  stats.norm.ppf(u[:, 1], loc=2000, scale=100))  # fmt: skip
+    np.testing.assert_array_equal(spec.vary["table.m_T"].ppf(u[:, 2]),
+                                  5000 * np.exp(0.1 * stats.norm.ppf(u[:, 2])))  # fmt: skip
     if sampler == "lhs":  # one draw in each of the n strata
         strata = np.floor((x[:, 0] - 5e8) / 4e8 * n).astype(int)
         assert sorted(strata) == list(range(n))

@@ -258,8 +258,8 @@ class ChunkRunner:
     def run(self, index: int, values: np.ndarray | None = None) -> dict[str, Any]:
         """Run chunk `index`; return host arrays (rows of the samples of this chunk).
         `values`: the chunk's rows of the sample table, when the caller has them (worker
-        processes get them with the task, so that they need not build the table: the
-        distributions' inverse CDFs import scipy.stats, ~1 s)."""
+        processes get them with the task, so that they need not build the table, whose
+        samplers and inverse CDFs import parts of scipy)."""
         spec = self.spec
         lo, hi = spec.chunk_range(index)
         if values is None:

@@ -58,6 +58,7 @@ class ProcessPool:
     def __init__(self, key: str, spec_bytes: bytes, workers: int):
         self.key, self.spec_bytes, self.workers = key, spec_bytes, workers
         self.pool = None
+        self.finished = False  # every chunk of `map` done
 
     def open(self) -> None:
         import multiprocessing
@@ -88,10 +89,14 @@ class ProcessPool:
                    for i in pending}  # fmt: skip
         for fut in as_completed(futures):
             yield futures[fut], fut.result()
+        self.finished = True
 
     def close(self) -> None:
         if self.pool is not None:
-            self.pool.shutdown(wait=True, cancel_futures=True)
+            # after the last chunk the workers are idle: they are told to exit and do so on
+            # their own (a process with JAX takes ~0.7 s to exit), while the sweep merges
+            # its output and returns; otherwise (an error, Ctrl-C) wait for them
+            self.pool.shutdown(wait=not self.finished, cancel_futures=True)
 
 
 class Dask:

@@ -77,8 +77,13 @@ class Distribution:
                         else [self.kind, *map(repr, self.args)])  # fmt: skip
 
     def ppf(self, u: np.ndarray) -> np.ndarray:
-        """Map uniform numbers in [0, 1) to this distribution (inverse CDF)."""
-        from scipy import stats
+        """Map uniform numbers in [0, 1) to this distribution (inverse CDF).
+
+        The normal and lognormal use `scipy.special.ndtri`, the function behind
+        `scipy.stats.norm.ppf`, in the same arithmetic (the same numbers, bit for bit), so
+        that building the sample table does not import scipy.stats (a heavy import, which
+        would run while a sweep's workers start)."""
+        from scipy.special import ndtri
 
         # keep u inside (0, 1): ppf(0) is -inf for the unbounded distributions
         u = np.clip(u, np.finfo(np.float64).tiny, 1.0 - np.finfo(np.float64).epsneg)
@@ -86,10 +91,12 @@ class Distribution:
         if self.kind == "uniform":
             return a[0] + u * (a[1] - a[0])
         if self.kind == "normal":
-            return stats.norm.ppf(u, loc=a[0], scale=a[1])
+            return ndtri(u) * a[1] + a[0]  # stats.norm.ppf(u, loc=a[0], scale=a[1])
         if self.kind == "lognormal":
-            return a[0] * np.exp(a[1] * stats.norm.ppf(u))
+            return a[0] * np.exp(a[1] * ndtri(u))
         if self.kind == "truncnormal":
+            from scipy import stats
+
             mean, sd, lo, hi = a
             return stats.truncnorm.ppf(u, (lo - mean) / sd, (hi - mean) / sd, loc=mean, scale=sd)
         raise ValueError(f"{self.kind} has no inverse CDF")
