@@ -73,8 +73,9 @@ def markdown(r: dict) -> str:
         + "."
     )
     runs = r.get("section_runs") or {}
-    later = {k: v for k, v in runs.items() if v.get("date") and v["date"] > r.get("date", "")
-             and k in r}  # fmt: skip
+    updated = "update_start" in (r.get("load_average") or {})  # a full run has none
+    later = {k: v for k, v in runs.items() if updated and v.get("date")
+             and v["date"] > r.get("date", "") and k in r}  # fmt: skip
     if later:
         lines.append("")
         lines.append("Sections rerun into this file (`run.py --update`): " + "; ".join(
