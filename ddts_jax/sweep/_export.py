@@ -145,35 +145,33 @@ class ExportedChunk:
         shapes = tuple((tuple(x.shape), str(x.dtype)) for x in (*leaves[0], *leaves[1], values))
         return str(tp), repr(sp), str(tc), repr(sc), shapes
 
+    def _ready(self, params, command, values) -> tuple[list, bool]:
+        """The arguments' leaves, and whether the export serves them (prepared on first
+        use).  It does not when the function is not exportable, or for another structure
+        or static part than the export's (e.g. another model choice under the same compile
+        key): those are traced, as eqx.filter_jit retraces for them."""
+        leaves, trees = self._split(params, command)
+        sig = self._sig(leaves, trees, values)
+        if self._call is None:
+            self._signature = sig
+            self._prepare(leaves, trees, values)
+        return leaves, self._call is not self.traced and sig == self._signature
+
     def warm(self, params, command, values) -> bool:
         """Load (or export) and compile for arguments like these, without running: a
         worker does this while it waits for its first chunk.  `values` may be a
         `jax.ShapeDtypeStruct`.  Returns whether a compiled function is now ready."""
-        leaves, trees = self._split(params, command)
-        sig = self._sig(leaves, trees, values)
-        if self._call is None:
-            self._signature = sig
-            self._prepare(leaves, trees, values)
-        if self._call is self.traced or sig != self._signature:
-            return False
-        if self._compiled is None:
+        leaves, served = self._ready(params, command, values)
+        if served and self._compiled is None:
             self._compiled = self._call.lower(*leaves, values).compile()
-        return True
+        return served
 
     def __call__(self, params, command, values) -> Any:
-        leaves, trees = self._split(params, command)
-        sig = self._sig(leaves, trees, values)
-        if self._call is None:
-            self._signature = sig
-            self._prepare(leaves, trees, values)
-        if self._call is self.traced or sig != self._signature:
-            # (not exportable, or another structure or static part than the export's, e.g.
-            # another model choice under the same compile key: traced, as eqx.filter_jit
-            # retraces for it)
+        leaves, served = self._ready(params, command, values)
+        if not served:
             return self.traced(params, command, values)
-        if self._compiled is not None:
-            return self._compiled(*leaves, values)
-        return self._call(*leaves, values)
+        fn = self._call if self._compiled is None else self._compiled
+        return fn(*leaves, values)
 
 
 def _export(jitted, leaves, values):
