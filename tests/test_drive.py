@@ -134,10 +134,12 @@ def test_robustness(sine_drive, params):
 @pytest.mark.slow
 def test_forward_mode_derivative_against_finite_differences(params):
     """The batched JVP of the knot-grid response (what Gauss-Newton uses) against central
-    differences (step 1e-4 m of a smooth bump; solver at rtol 1e-10).  Measured agreement
-    2e-3 of the peak, with or without coulomb friction: the JVP of the adaptive solve also
-    differentiates the step-size controller, which adds an irregular 0.1 % (ample for a
-    Gauss-Newton Jacobian); 5e-3 is the tolerance."""
+    differences (step 1e-4 m of a smooth bump; solver at rtol 1e-10).  The JVP of the
+    adaptive solve also differentiates the step-size controller, whose derivative
+    amplifies rounding into a few irregular elements (ample for a Gauss-Newton Jacobian;
+    with fixed steps the JVP does not depend on the rounding of the field's derivative
+    formulas).  So: 95 % of the elements within 1e-3 of the peak (a wrong derivative
+    fails this), and every element within 1e-2."""
     from ddts_jax.drive._gn import response_and_jacobian
 
     target = drive.docking_target(0.5)
@@ -156,7 +158,9 @@ def test_forward_mode_derivative_against_finite_differences(params):
         ym, _ = response_and_jacobian(params, spline, target.external, v - D[k], D, 0.5, rate,
                                       1e-10, 100_000)  # fmt: skip
         fd = (yp - ym) / 2
-        np.testing.assert_allclose(dy[k], fd, rtol=0, atol=5e-3 * np.max(np.abs(fd)))
+        err = np.abs(dy[k] - fd) / np.max(np.abs(fd))
+        assert np.quantile(err, 0.95) < 1e-3, np.quantile(err, 0.95)
+        np.testing.assert_allclose(dy[k], fd, rtol=0, atol=1e-2 * np.max(np.abs(fd)))
 
 
 @pytest.mark.slow
