@@ -94,7 +94,7 @@ class ProcessPool:
     def close(self) -> None:
         if self.pool is not None:
             # after the last chunk the workers are idle: they are told to exit and do so on
-            # their own (a process with JAX takes ~0.7 s to exit), while the sweep merges
+            # their own (a process with JAX takes a while to exit), while the sweep merges
             # its output and returns; otherwise (an error, Ctrl-C) wait for them
             self.pool.shutdown(wait=not self.finished, cancel_futures=True)
 
