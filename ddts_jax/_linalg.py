@@ -8,9 +8,10 @@ three components) go through `small_sum`: additions, not `jnp.sum`, because a re
 a kernel of its own on XLA's CPU backend (`benchmarks/vf_cost.json` counts them and times
 both forms), with a `jnp.sum` derivative (the additions' transpose would be a `pad` per
 term in reverse mode).  Likewise the components of a small array are taken with
-`components` (one `unstack`, transposed to one `stack`) rather than by indexing, which in
-reverse mode gives a `pad` of the whole array for every component read
-(`benchmarks/vf_cost.py`, reverse mode).
+`components` (tangents by one `unstack`, transposed to one `stack`) rather than by
+indexing, which in reverse mode gives a `pad` of the whole array for every component read
+(`tests/test_xla_settings.py` checks that the field's VJP has none;
+`benchmarks/xla_cpu_costs.json`, `vjp_over_forward`, measures its cost).
 """
 
 from __future__ import annotations
@@ -25,8 +26,8 @@ from jaxtyping import Array, Float
 def components(x, axis: int = 0) -> tuple:
     """The slices of `x` along `axis` as a tuple; a tuple or list is returned as it is.
 
-    The values are taken by indexing (what XLA fuses best in the forward evaluation:
-    `benchmarks/vf_cost.py`); the tangents with one `jnp.unstack`, whose reverse-mode
+    The values are taken by indexing (the forward computation is the one XLA compiled
+    before); the tangents with one `jnp.unstack`, whose reverse-mode
     transpose is one `stack`, where indexing gives one `pad` of the whole of `x` per
     component read."""
     if isinstance(x, (tuple, list)):
@@ -97,8 +98,8 @@ def cho_solve_spd(S, b: Float[Array, " n"]) -> Float[Array, " n"]:
 
     Derivatives are those of the solution, not of the factorization: the tangent solves
     S dx = db - dS x with the same factor (`_spd_solve_jvp`), so neither forward nor
-    reverse mode differentiates through the Cholesky recursion (about half the
-    derivative's operations otherwise: `benchmarks/xla_cpu_costs.json`, reverse mode).
+    reverse mode differentiates through the Cholesky recursion (the field's reverse-mode
+    cost: `benchmarks/xla_cpu_costs.json`, `vjp_over_forward`).
     """
     n = b.shape[-1]
     if hasattr(S, "shape"):
