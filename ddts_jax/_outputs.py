@@ -168,13 +168,15 @@ def stroke_failure(solution, params, *, tol: float = 2e-5) -> list[StrokeHit]:
             for leg in np.flatnonzero(hit)]  # fmt: skip
 
 
-def format_stroke_failure(hits: list[StrokeHit]) -> str:
+def format_stroke_failure(hits: list[StrokeHit], at: float | None = None) -> str:
     """E.g. `leg 3 reached the upper end of its stroke (l_0 + l_pm = 3.4 m) at
-    t = 0.512 s; leg 5 ...`; empty string for no hits."""
+    t = 0.512 s; leg 5 ...`; empty string for no hits.  A hit at time `at` (the failure
+    time the caller prints already) is given without its time."""
     parts = []
     for h in hits:
         what = "l_0" if h.end == "lower" else "l_0 + l_pm"
         state = "retracted" if h.end == "lower" else "extended"
+        when = "" if at is not None and f"{h.t:.6g}" == f"{at:.6g}" else f" at t = {h.t:.6g} s"
         parts.append(f"leg {h.leg} reached the {h.end} end of its stroke (fully {state}, "
-                     f"{what} = {h.limit:.4g} m) at t = {h.t:.6g} s")  # fmt: skip
+                     f"{what} = {h.limit:.4g} m){when}")  # fmt: skip
     return "; ".join(parts)

@@ -136,11 +136,14 @@ def test_failing_simulation_exits_1_and_writes_the_trajectory_up_to_it(
     tmp_path, capsys, failing_command
 ):
     out, plot = tmp_path / "r.csv", tmp_path / "r.png"
+    plot.write_bytes(b"an earlier run's plot")  # must not be left beside the fresh data
     argv = ["simulate", "--command", str(failing_command), "--t1", T1,
             "--out", str(out), "--plot", str(plot)]  # fmt: skip
     assert main(argv) == 1
     err = capsys.readouterr().err
     assert f"{out} holds the trajectory up to the failure" in err, err
+    assert f"{plot} holds the trajectory up to the failure" in err, err
+    assert plot.read_bytes().startswith(PNG_MAGIC)  # the plot of what was computed
     line = next(x for x in err.splitlines() if "simulation failed" in x)
     assert re.fullmatch(
         r"ddts: simulation failed: stroke limit exceeded at t = [0-9.e+-]+ s: leg [1-6] "
@@ -148,7 +151,8 @@ def test_failing_simulation_exits_1_and_writes_the_trajectory_up_to_it(
     ), line
     t_fail = float(line.split("at t = ")[1].split(" s")[0])
     assert 0.0 < t_fail <= float(T1)
-    assert sorted(os.listdir(tmp_path)) == sorted([failing_command.name, "r.csv"])  # no plot
+    assert line.count("at t = ") == 1, line  # the failure time once, not again per leg
+    assert sorted(os.listdir(tmp_path)) == sorted([failing_command.name, "r.csv", "r.png"])
     columns, data = read_results(out)
     assert np.all(np.isfinite(data)) and data[-1, 0] <= t_fail < data[-1, 0] + 1e-3 + 1e-12
 

@@ -41,7 +41,7 @@ FLAGS = {"keys": "--fit", "channel_map": "--map", "commands": "--command"}
 _MAIN_EPILOG = """\
 exit status: 0 success, 1 simulation failed, 2 bad input (one line on stderr, no traceback).
 Run 'ddts SUBCOMMAND --help' for the options, defaults, units and file formats of each.
-Compiled computations are kept in a persistent cache (README, "Compilation cache"): set
+Compiled computations are kept in a persistent cache (README, "Time to first result"): set
 DDTS_CACHE_DIR to move it, or to '' to turn it off.
 """
 

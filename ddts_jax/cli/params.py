@@ -86,6 +86,19 @@ def _rows(args: argparse.Namespace):
     return path, rows
 
 
+def _suggest(filters, keys) -> str:
+    """` (did you mean 'beta_e'?)` for the key name (or section) closest to one of
+    `filters`, or `""`."""
+    from .._schema import did_you_mean
+
+    names = sorted({part for key in keys for part in key.split(".")} | set(keys))
+    for text in filters:
+        hint = did_you_mean(text, names)
+        if hint:
+            return hint
+    return ""
+
+
 def _run(args: argparse.Namespace) -> int:
     from importlib import resources
 
@@ -99,10 +112,12 @@ def _run(args: argparse.Namespace) -> int:
         return EXIT_OK
 
     path, rows = _rows(args)
+    rows_all = rows
     if args.filter:
         rows = [r for r in rows if any(f in r[0] for f in args.filter)]
         if not rows:
-            raise BadInput(f"no key contains {' or '.join(map(repr, args.filter))}")
+            raise BadInput(f"no key contains {' or '.join(map(repr, args.filter))}"
+                           + _suggest(args.filter, [r[0] for r in rows_all]))
     print(f"# {path}")
     width = max(len(r[0]) for r in rows)
     print(f"{'key':<{width}}  {'value':>22}  {'unit':<10}  meaning")

@@ -33,9 +33,11 @@ _EPILOG = f"""\
 defaults:
   --params   the embedded reference facility (ddts_jax/data/ddts_reference.toml)
   --command  the embedded sine command (ddts_jax/data/command_sine.toml)
-  --t1       {DEFAULT_T1:g} s (the run starts at t = 0 from the closed-loop equilibrium of
-             the command frozen at t = 0); runs longer than {PROGRESS_AFTER:g} s show a
-             progress bar on stderr
+  --t1       {DEFAULT_T1:g} s, or for a tabulated command (a drive written by 'ddts drive')
+             the table's last time (the run starts at t = 0 from the closed-loop
+             equilibrium of the command frozen at t = 0); runs longer than
+             {PROGRESS_AFTER:g} s show a progress bar on stderr.  A --t1 past the end of a
+             tabulated command warns: the command then holds its last pose
   --rate     {DEFAULT_RATE:g} Hz (samples at t = 0, 1/rate, 2/rate, ... and t1)
   without --out or --plot the run is simulated and only a summary is printed
 
@@ -63,14 +65,15 @@ plot (--plot FILE.png, .pdf or .svg): pose against command (mm, mrad), leg lengt
   commands l_c (m), and differential pressures dp (MPa).
 
 Files are written atomically (temporary file in the same folder, then renamed).  Bad input
-leaves no file behind; a failed run writes, with --out, the samples up to the failure (and
-says so on stderr), and no plot.
+leaves no file behind; a failed run writes, with --out, the samples up to the failure, and
+with --plot the plot of those samples, titled as a failed run (both said on stderr): a
+file of an earlier run is never left beside them.
 
 exit status:
   0  success
   1  the simulation failed (solver failure, non-finite state, or a leg left its stroke
-     [l_0, l_0 + l_pm]); stderr gives the reason, the time and the leg(s); --out then
-     holds the trajectory up to the failure
+     [l_0, l_0 + l_pm]); stderr gives the reason, the time and the leg(s); --out and
+     --plot then hold the trajectory up to the failure
   2  bad input (arguments, parameter or command file, output path); one line on stderr
 """
 
@@ -79,8 +82,9 @@ exit status:
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
     add_params_command(parser)
     parser.add_argument(
-        "--t1", metavar="SECONDS", type=positive_float("seconds"), default=DEFAULT_T1,
-        help=f"end time of the run, s (default {DEFAULT_T1:g})",
+        "--t1", metavar="SECONDS", type=positive_float("seconds"), default=None,
+        help=f"end time of the run, s (default {DEFAULT_T1:g}, or the last time of a "
+             "tabulated command)",
     )  # fmt: skip
     parser.add_argument(
         "--rate", metavar="HZ", type=positive_float("Hz"), default=DEFAULT_RATE,
@@ -110,13 +114,13 @@ def _run(args: argparse.Namespace) -> int:
     check_params_command(args)
     start_library()
 
-    import numpy as np
 
     from .. import Status, simulate
     from ..io import load_command, load_params, results_table, write_table
 
     params = load_params(args.params)
     command = load_command(args.command)
+    args.t1 = _end_time(args.t1, command)
     say(f"simulating t = 0 .. {args.t1:g} s (the first run on a machine compiles the solver, "
         "later runs load it from the cache) ...")
     progress = args.t1 > PROGRESS_AFTER and sys.stderr.isatty()
@@ -125,19 +129,12 @@ def _run(args: argparse.Namespace) -> int:
     if int(sol.status) == Status.INVALID_PARAMS:  # no equilibrium: the facility file is at fault
         raise BadInput(f"{source_name(args.params, 'ddts_reference')}: {sol.reason()} (no "
                        "closed-loop equilibrium at t = 0 for this facility and command)")
+    title = (
+        f"DDTS simulation: facility {source_name(args.params, 'ddts_reference')}, "
+        f"command {source_name(args.command, 'command_sine')}"
+    )
     if int(sol.status) != Status.OK:
-        from .._outputs import format_stroke_failure, stroke_failure
-
-        legs = format_stroke_failure(stroke_failure(sol, params))
-        fail(f"simulation failed: {sol.reason()} at t = {float(sol.t_end):.6g} s"
-             + (f": {legs}" if legs else ""))  # fmt: skip
-        valid = np.asarray(sol.valid)
-        if args.out is not None and valid.any():  # what was simulated, for the post-mortem
-            columns, data = results_table(sol)
-            write_outputs([(args.out, lambda path: write_table(path, columns, data[valid]))])
-            fail(f"{args.out} holds the trajectory up to the failure (t = 0 .. "
-                 f"{float(data[valid][-1, 0]):.6g} s), not a complete run")  # fmt: skip
-        return EXIT_FAILED
+        return _failed(args, sol, params, title)
     if getattr(params.hydraulics, "p_s", None) is not None:
         from .._outputs import format_pressure_excursions, pressure_excursions, supply_pressure
 
@@ -152,10 +149,6 @@ def _run(args: argparse.Namespace) -> int:
     if args.plot is not None:
         from ..plots import plot_solution
 
-        title = (
-            f"DDTS simulation: facility {source_name(args.params, 'ddts_reference')}, "
-            f"command {source_name(args.command, 'command_sine')}"
-        )
         outputs.append((args.plot, figure_writer(plot_solution(sol, title=title))))
     write_outputs(outputs)
     print(
@@ -163,6 +156,60 @@ def _run(args: argparse.Namespace) -> int:
         f"{n_steps} solver steps, status ok"
     )
     return EXIT_OK
+
+
+def _end_time(t1: float | None, command) -> float:
+    """`--t1`, or its default: the last time of a tabulated command, else DEFAULT_T1.  A
+    `--t1` past a table's end warns (the command holds its last pose after it)."""
+    from .._commands import TableCommand
+
+    if not isinstance(command, TableCommand):
+        return DEFAULT_T1 if t1 is None else t1
+    end = float(command.knots[-1])
+    if t1 is None:
+        return end
+    if t1 > end * (1 + 1e-12):
+        print(f"ddts: warning: --t1 {t1:g} s runs past the end of the tabulated command "
+              f"({end:g} s): the command holds its last pose, at rest, after {end:g} s",
+              file=sys.stderr)  # fmt: skip
+    return t1
+
+
+def _failed(args, sol, params, title: str) -> int:
+    """Exit 1: the reason, the time and the legs; with --out / --plot, the samples up to the
+    failure and their plot (so that no file of an earlier run is left beside them)."""
+    import numpy as np
+
+    from .._outputs import format_stroke_failure, stroke_failure
+    from ..io import results_table, write_table
+
+    t_end = float(sol.t_end)
+    legs = format_stroke_failure(stroke_failure(sol, params), at=t_end)
+    fail(f"simulation failed: {sol.reason()} at t = {t_end:.6g} s"
+         + (f": {legs}" if legs else ""))  # fmt: skip
+    valid = np.asarray(sol.valid)
+    if not valid.any():
+        for path in (args.out, args.plot):
+            if path is not None and path.exists():
+                path.unlink()
+                fail(f"removed {path} (an earlier run's file): nothing was simulated")
+        return EXIT_FAILED
+    columns, data = results_table(sol)
+    reached = float(data[valid][-1, 0])
+    outputs = []
+    if args.out is not None:
+        outputs.append((args.out, lambda path: write_table(path, columns, data[valid])))
+    if args.plot is not None:
+        from ..plots import plot_solution
+
+        failed_title = f"FAILED at t = {t_end:.6g} s ({sol.reason()}): {title}"
+        outputs.append((args.plot, figure_writer(plot_solution(sol, title=failed_title))))
+    write_outputs(outputs)
+    for path in (args.out, args.plot):
+        if path is not None:
+            fail(f"{path} holds the trajectory up to the failure (t = 0 .. {reached:.6g} s), "
+                 "not a complete run")
+    return EXIT_FAILED
 
 
 SUBCOMMAND = Subcommand(
