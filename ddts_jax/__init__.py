@@ -47,7 +47,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "SolverOptions": ("._options", "SolverOptions"),
     "Status": ("._status", "Status"),
     "enable_compilation_cache": ("._cache", "enable_compilation_cache"),
-    "use_single_kernel_loops": ("._workers", "use_single_kernel_loops"),
+    "SINGLE_KERNEL_LOOPS": ("._workers", "SINGLE_KERNEL_LOOPS"),
     "simulate": ("._simulate", "simulate"),
     "simulate_batch": ("._batch", "simulate_batch"),
     "fixed_step_batch": ("._fixed_batch", "fixed_step_batch"),

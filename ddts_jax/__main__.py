@@ -1,7 +1,5 @@
 """`python -m ddts_jax`: the `ddts` command line."""
 
-import sys
+from .cli import console_main
 
-from .cli import main
-
-sys.exit(main())
+console_main()

@@ -28,7 +28,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _segments
-from ._cache import enable_compilation_cache
 from ._commands import AbstractCommand
 from ._fast_field import from_scaled, state_scale, to_scaled
 from ._options import UNSET, SolverOptions, resolve_options
@@ -305,7 +304,6 @@ def simulate_batch(
         lead = {x.shape[0] for x in jax.tree.leaves(y0)}
         if lead != {B}:
             raise ValueError(f"simulate_batch: y0 needs the leading batch axis {B}, got {lead}")
-    enable_compilation_cache()
     batched_command = bool(batched_command)
     if options.progress and not _traced((params, command, y0)):
         return _batch_segments(params, command, batched_command, y0, ts, float(rate), options)

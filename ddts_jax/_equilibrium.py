@@ -9,7 +9,6 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from ._cache import enable_compilation_cache
 from ._commands import AbstractCommand
 from ._dynamics import table_forces
 from ._errors import SimulationError
@@ -69,7 +68,6 @@ def initial_state(
     """
     if mode not in ("equilibrium", "command_pose"):
         raise ValueError(f"mode must be 'equilibrium' or 'command_pose', got {mode!r}")
-    enable_compilation_cache()
     y0, ok = _initial_state_jit(params, command, t0, mode)
     if throw and not isinstance(ok, jax.core.Tracer) and np.ndim(ok) == 0 and not bool(ok):
         raise SimulationError(NO_EQUILIBRIUM, float(t0))

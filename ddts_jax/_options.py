@@ -13,8 +13,6 @@ fit varies belong in `Params`, never here.
 
 from __future__ import annotations
 
-import contextlib
-import threading
 from typing import Any
 
 import diffrax
@@ -27,38 +25,14 @@ DEFAULT_MAX_STEPS = 100_000
 #: members per shared solve of `simulate_batch`
 DEFAULT_CHUNK = 64
 
-# No host callbacks in a compiled solve: they keep it out of the persistent compilation
-# cache (`_cache.py`).  diffrax checks its `SaveAt` sample times with `eqx.error_if` ("must
-# be increasing", "must lie between t0 and t1"); inside a jitted function those checks are
-# on traced values and become host callbacks.  Our sample times are built and checked in
-# Python (`_simulate.check_grid`), so while *tracing* our solves the checks use equinox's
-# "nan" mode (no callback) instead of "raise".  The same holds for the linear solve in the
-# derivative of diffrax's event root find (lineax throws by default), which is traced when
-# our compiled functions differentiate a solve (identification, sweep gradients): those
-# functions trace their bodies under `without_host_callbacks()` too.  We call the function
-# beneath diffrax's own `filter_jit` wrapper so that no trace made in another mode is
-# reused.
-_mode_lock = threading.RLock()
-
-
-@contextlib.contextmanager
-def without_host_callbacks():
-    """While tracing inside this block, `eqx.error_if` checks on traced values give NaN
-    instead of raising through a host callback (equinox's "nan" mode)."""
-    from equinox import _errors
-
-    with _mode_lock:
-        old = getattr(_errors, "EQX_ON_ERROR", None)
-        if old is None:  # another equinox: leave it alone
-            yield
-            return
-        _errors.EQX_ON_ERROR = "nan"
-        try:
-            yield
-        finally:
-            _errors.EQX_ON_ERROR = old
-
-
+# diffrax checks its `SaveAt` sample times with `eqx.error_if` ("must be increasing", "must
+# lie between t0 and t1"); inside a jitted function those checks are on traced values and, in
+# equinox's default error mode, host callbacks (which keep a compiled solve out of the
+# persistent compilation cache).  Our sample times are built and checked in Python
+# (`_simulate.check_grid`); ddts_jax's own processes run with `EQX_ON_ERROR=nan`
+# (`_workers.py`), where the checks are callback-free.  A library call leaves equinox's mode
+# as the caller has it.  We call the function beneath diffrax's own `filter_jit` wrapper
+# (one trace fewer, inside our own compiled functions).
 _diffeqsolve = getattr(diffrax.diffeqsolve, "__wrapped__", diffrax.diffeqsolve)
 
 
@@ -156,27 +130,26 @@ class SolverOptions(eqx.Module):
         (`sol.ts[1]`, `sol.ys[1]`).  The one builder of every solve.
 
         Never throws (failures are data: the caller turns `result` into a `Status`) and
-        shows no progress meter, so the compiled solve holds no host callback and can be
-        kept in the persistent compilation cache (`_cache.py`)."""
+        shows no progress meter, so the compiled solve holds no host callback of its own
+        (diffrax's checks of the sample times: see above)."""
         saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=jnp.asarray(ts, dtype=jnp.float64)),
                                       diffrax.SubSaveAt(t1=True)])  # fmt: skip
-        with without_host_callbacks():
-            return _diffeqsolve(
-                term,
-                self.solver,
-                float(ts[0]),
-                float(ts[-1]),
-                self.dt if self.dt is not None else self.dt0,
-                y0,
-                args=args,
-                saveat=saveat,
-                stepsize_controller=self.controller(norm),
-                adjoint=self.adjoint,
-                event=event,
-                max_steps=self.max_steps,
-                throw=False,
-                progress_meter=diffrax.NoProgressMeter(),
-            )
+        return _diffeqsolve(
+            term,
+            self.solver,
+            float(ts[0]),
+            float(ts[-1]),
+            self.dt if self.dt is not None else self.dt0,
+            y0,
+            args=args,
+            saveat=saveat,
+            stepsize_controller=self.controller(norm),
+            adjoint=self.adjoint,
+            event=event,
+            max_steps=self.max_steps,
+            throw=False,
+            progress_meter=diffrax.NoProgressMeter(),
+        )
 
 
 class _Unset:

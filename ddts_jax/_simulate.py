@@ -13,7 +13,6 @@ import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
 from . import _segments
-from ._cache import enable_compilation_cache
 from ._commands import AbstractCommand
 from ._equilibrium import NO_EQUILIBRIUM, equilibrium
 from ._errors import SimulationError
@@ -329,7 +328,6 @@ def simulate(
                               max_steps=max_steps, adjoint=adjoint, progress=progress,
                               dt0=dt0, dt=dt)  # fmt: skip
     ts = check_grid(t0, t1, rate)
-    enable_compilation_cache()
     traced = _traced((params, command, y0))
     if options.progress and not traced:
         sol = _simulate_segments(params, command, y0, ts, float(rate), options)

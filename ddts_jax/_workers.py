@@ -1,53 +1,52 @@
-"""XLA's CPU settings, set in one place: worker processes with one XLA thread each, pinned
-one per core, and whole solver loops compiled as one kernel for single trajectories.
+"""The settings of ddts_jax's own processes, set in one place: XLA's CPU flags, equinox's
+error mode, one pinned core per worker.
 
-XLA's CPU runtime sizes its thread pool by the cores the process may use and hands work
-between those threads inside every solver step; several single-threaded processes, each
-pinned to a core of its own, do more work than one process using every core.  The
-measurement: `benchmarks/results.json` (section `batch`, columns "1 proc" against
-"2 procs"; method in `benchmarks/README.md`, "Threads versus processes") and
-`benchmarks/xla_cpu_costs.json` (`trajectory` against `trajectory_pinned`).
+ddts_jax never changes the environment, the JAX configuration or another package's state of
+a process it is a guest in (a Python program that imports it).  Its *own* processes are the
+`ddts` command (`cli.console_main`) and the worker processes a sweep starts; they get
+`own_process_environment(...)` before they import JAX:
 
-Single-kernel loops: XLA's CPU pass that hoists "small" while loops compiles a whole loop
-into one kernel when all its buffers fit a byte threshold (1 KB by default, too small for a
-solve of this model); the loop body then runs without the runtime's per-kernel dispatch,
-which sets the cost of one trajectory (about 100 kernels per vector-field evaluation).
-Raising the threshold makes one 10 s `simulate` several times faster
-(`benchmarks/results.json`, `trajectory`: `single_kernel` against the default), but gains
-nothing for batches, where the dispatch is shared by the members
-(`benchmarks/matched_accuracy.json`, `xla_flags`: `small_while_loop_1e9`).  And with jaxlib
-0.10.1 reverse-mode derivatives through the solver come out wrong under it (up to 20 % off
-central differences in `tests/test_simulate.py::test_grad_matches_central_differences`,
-exact without it), so only `ddts simulate`, which simulates forward and nothing else, turns
-it on; forward solves under it agree with the default compilation
-(`tests/test_xla_settings.py`).
-
-Used by the CLI, the sweep's worker engines (`sweep/_engines.py`) and `benchmarks/run.py`.
+- `XLA_FLAGS`: the project's flags first, then whatever the environment had.  XLA stops
+  reading `XLA_FLAGS` at the first token that is not a flag (every flag after it is
+  silently ignored), and of a flag given twice the last wins: so the project's flags are
+  always read, and a user's own value of the same flag still overrides them.
+  - `WORKER_XLA_FLAGS` (workers): no Eigen thread pool; each worker is pinned to a core of
+    its own (`pin_to_core`): several single-threaded processes do more work than one
+    process using every core (`benchmarks/results.json`, section `batch`, "1 proc" against
+    "2 procs").
+  - `SINGLE_KERNEL_LOOPS` (`ddts simulate`): XLA's CPU pass that hoists "small" while
+    loops compiles a whole loop into one kernel when all its buffers fit a byte threshold
+    (1 KB by default, too small for a solve of this model); the loop body then runs without
+    the runtime's per-kernel dispatch, which sets the cost of one trajectory
+    (`benchmarks/results.json`, `trajectory`: `single_kernel` against the default).  The
+    setting has no per-computation form in jaxlib 0.10.1 (`compile(compiler_options=...)`
+    refuses it), so it is a process setting; a Python program that wants it starts Python
+    with ``XLA_FLAGS=<SINGLE_KERNEL_LOOPS>``.  `tests/test_xla_settings.py` shows it in
+    effect (the compiled text) and forward solves under it equal to the default's.
+- `EQX_ON_ERROR=nan`: diffrax checks its sample times with `eqx.error_if` on traced values;
+  in equinox's default mode those are host callbacks, which JAX keeps out of the persistent
+  compilation cache (`_cache.py`) and `jax.export` cannot serialize.  The project's sample
+  times are built and checked in Python before any solve, so in its own processes the
+  checks run callback-free (equinox's documented environment variable, read on import).
+  Set by the environment only where the variable is not set already.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 __all__ = [
     "SINGLE_KERNEL_LOOPS",
     "WORKER_XLA_FLAGS",
-    "add_xla_flags",
     "available_cores",
+    "own_process_environment",
     "pin_to_core",
-    "use_single_kernel_loops",
+    "xla_flags_first",
 ]
 
-#: one XLA thread per process, for processes that share the cores (set before jax starts)
-WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
-
-
-def add_xla_flags(flags: str = WORKER_XLA_FLAGS) -> None:
-    """Append `flags` to `XLA_FLAGS` (only effective before this process initialises jax)."""
-    if flags:
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flags).strip()
-
+#: one XLA (Eigen) thread per process, for pinned processes that share the cores
+WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false"
 
 #: compile while loops of up to 1 GB of buffers as one kernel (module docs)
 SINGLE_KERNEL_LOOPS = (
@@ -55,29 +54,25 @@ SINGLE_KERNEL_LOOPS = (
 )
 
 
-def use_single_kernel_loops() -> bool:
-    """Compile solver loops as one kernel on the CPU (module docs): the fast setting for
-    forward simulation of one trajectory; not for large batches, and never for gradients
-    (`jax.grad` through the solver is wrong under it with jaxlib 0.10.1).  It must come before JAX starts its backend
-    (the first array); returns True when the setting is in effect for this process, False
-    when it came too late or when `XLA_FLAGS` already sets `--xla_backend_extra_options`
-    (the user's choice is left alone).  Equivalent to starting Python with
-    ``XLA_FLAGS=--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000``.
-    """
-    import sys
+def xla_flags_first(flags: str, existing: str | None) -> str:
+    """`flags` followed by the `existing` `XLA_FLAGS` (module docs: ours read first, the
+    user's value of the same flag winning)."""
+    return " ".join(x for x in (flags.strip(), (existing or "").strip()) if x)
 
-    flags = os.environ.get("XLA_FLAGS", "")
-    if SINGLE_KERNEL_LOOPS in flags:
-        return True
-    if "--xla_backend_extra_options" in flags:
-        return False
-    if "jax" in sys.modules:
-        from jax._src import xla_bridge
 
-        if xla_bridge.backends_are_initialized():
-            return False
-    add_xla_flags(SINGLE_KERNEL_LOOPS)
-    return True
+def own_process_environment(xla_flags: str = "",
+                            environ: Mapping[str, str] | None = None) -> dict[str, str]:  # fmt: skip
+    """The variables to set in one of ddts_jax's own processes before it imports JAX
+    (module docs): `xla_flags` ahead of `environ`'s `XLA_FLAGS`, `EQX_ON_ERROR=nan` unless
+    `environ` sets it, float64 on.  `environ`: default `os.environ`.  Returns only the
+    variables to change."""
+    environ = os.environ if environ is None else environ
+    out = {"JAX_ENABLE_X64": "1"}
+    if "EQX_ON_ERROR" not in environ:
+        out["EQX_ON_ERROR"] = "nan"
+    if xla_flags:
+        out["XLA_FLAGS"] = xla_flags_first(xla_flags, environ.get("XLA_FLAGS"))
+    return out
 
 
 def available_cores() -> list[int]:
@@ -100,21 +95,23 @@ def pin_to_core(core: int) -> bool:
 
 def init_worker(xla_flags: str, counter=None, cores: Sequence[int] = (),
                 cache_dir: str | None = None, then: tuple | None = None) -> None:  # fmt: skip
-    """Initializer of a spawned worker, before it imports jax: the XLA flags, a core of its
-    own (the `counter`-th of `cores`, when given), and the parent's compilation cache
-    folder (`_cache.enable_compilation_cache`).  `then`: ``(module, function, args)`` to
-    call after that, e.g. a warm-up that imports and compiles while the parent prepares
-    the first task; an exception there is dropped (the first task meets it again and
-    reports it, where an initializer that raises would break a process pool)."""
-    add_xla_flags(xla_flags)
+    """Initializer of a spawned worker, before it imports jax: its own environment
+    (`own_process_environment(xla_flags)`), a core of its own (the `counter`-th of
+    `cores`, when given), and the parent's compilation cache folder, when it has one.
+    `then`: ``(module, function, args)`` to call after that, e.g. a warm-up that imports
+    and compiles while the parent prepares the first task; an exception there is dropped
+    (the first task meets it again and reports it, where an initializer that raises would
+    break a process pool)."""
+    os.environ.update(own_process_environment(xla_flags))  # this process is ddts_jax's own
     if counter is not None and cores:
         with counter.get_lock():
             k = counter.value
             counter.value += 1
         pin_to_core(cores[k % len(cores)])
-    from ._cache import enable_compilation_cache
+    if cache_dir is not None:
+        from ._cache import CLI_MIN_COMPILE_TIME_S, enable_compilation_cache
 
-    enable_compilation_cache(cache_dir)
+        enable_compilation_cache(cache_dir, min_compile_time_s=CLI_MIN_COMPILE_TIME_S)
     if then is not None:
         import importlib
 

@@ -1,9 +1,10 @@
-"""XLA's CPU settings (`ddts_jax/_workers.py`): single-kernel solver loops are asked for only
-before JAX starts and never over the user's own setting; the CLI asks for them only for
-`ddts simulate` (forward simulation: reverse-mode derivatives compiled that way are wrong,
-see `_workers.py`); and a forward solve compiled that way agrees with the default
-compilation to the solver's accuracy (a fixed-step solve, whose arithmetic does not depend
-on step control, to rounding)."""
+"""The settings of ddts_jax's own processes (`ddts_jax/_workers.py`), shown in effect: the
+project's XLA flags are read even behind a user's stray `XLA_FLAGS` token, single-kernel loops
+appear in the compiled text of the `ddts simulate` process and only there, a `main` called
+from Python and the library change nothing of the caller's process, and a forward solve
+compiled with single-kernel loops agrees with the default compilation to the solver's
+accuracy (a fixed-step solve, whose arithmetic does not depend on step control, to
+rounding)."""
 
 from __future__ import annotations
 
@@ -15,51 +16,59 @@ import sys
 import jax.numpy as jnp
 import numpy as np
 
-from ddts_jax._workers import SINGLE_KERNEL_LOOPS
+from ddts_jax._workers import (
+    SINGLE_KERNEL_LOOPS,
+    WORKER_XLA_FLAGS,
+    own_process_environment,
+    xla_flags_first,
+)
 from ddts_jax.cli import build_parser
 
+#: a user's XLA_FLAGS with a token XLA does not parse (this project's own before issue 21):
+#: every flag after the token is silently ignored
+STRAY = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
-def _python(code: str, xla_flags: str | None = None) -> str:
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    env["JAX_ENABLE_X64"] = "1"
+
+def _python(code: str, xla_flags: str | None = None, env: dict | None = None) -> str:
+    base = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "EQX_ON_ERROR")}
+    base["JAX_ENABLE_X64"] = "1"
     if xla_flags is not None:
-        env["XLA_FLAGS"] = xla_flags
+        base["XLA_FLAGS"] = xla_flags
+    base.update(env or {})
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=600, env=env)  # fmt: skip
+                       timeout=600, env=base)  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
     return r.stdout.strip().splitlines()[-1]
 
 
-def test_asked_for_before_jax_starts_only():
-    code = (
-        "import os, json\n"
-        "from ddts_jax._workers import use_single_kernel_loops\n"
-        "first = use_single_kernel_loops()\n"
-        "flags = os.environ['XLA_FLAGS']\n"
-        "again = use_single_kernel_loops()\n"
-        "print(json.dumps([first, again, flags, os.environ['XLA_FLAGS']]))\n"
-    )
-    first, again, flags, flags2 = json.loads(_python(code))
-    assert first and again and SINGLE_KERNEL_LOOPS in flags and flags2 == flags
-    late = (
-        "import os, json, jax\n"
-        "jax.numpy.zeros(1).block_until_ready()\n"
-        "from ddts_jax._workers import use_single_kernel_loops\n"
-        "print(json.dumps([use_single_kernel_loops(), os.environ.get('XLA_FLAGS', '')]))\n"
-    )
-    ok, flags = json.loads(_python(late))
-    assert not ok and SINGLE_KERNEL_LOOPS not in flags
+# a while loop over 1.6 MB of buffers: one kernel (`small_call`) only with the loop setting
+_LOOP = """
+import jax, jax.numpy as jnp
+f = lambda x: jax.lax.fori_loop(0, 100, lambda i, x: jnp.sin(x) * 1.0001 + 0.1, x)
+print("small_call" in jax.jit(f).lower(jnp.ones(200_000)).compile().as_text())
+"""
 
 
-def test_the_users_backend_options_are_left_alone():
-    user = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1024"
-    code = (
-        "import os, json\n"
-        "from ddts_jax._workers import use_single_kernel_loops\n"
-        "print(json.dumps([use_single_kernel_loops(), os.environ['XLA_FLAGS']]))\n"
-    )
-    ok, flags = json.loads(_python(code, xla_flags=user))
-    assert not ok and flags == user
+def test_loop_setting_in_effect_only_when_read_before_a_stray_token():
+    assert _python(_LOOP, xla_flags="") == "False"
+    assert _python(_LOOP, xla_flags=SINGLE_KERNEL_LOOPS) == "True"
+    # XLA's parser stops at the stray token: behind it the setting has no effect ...
+    assert _python(_LOOP, xla_flags=f"{STRAY} {SINGLE_KERNEL_LOOPS}") == "False"
+    # ... so the project puts its flags first, ahead of whatever the user had
+    env = own_process_environment(SINGLE_KERNEL_LOOPS, {"XLA_FLAGS": STRAY})
+    assert env["XLA_FLAGS"] == f"{SINGLE_KERNEL_LOOPS} {STRAY}"
+    assert _python(_LOOP, xla_flags=env["XLA_FLAGS"]) == "True"
+    # the workers' own flag is a real flag: what follows it is still read
+    assert _python(_LOOP, xla_flags=xla_flags_first(WORKER_XLA_FLAGS, SINGLE_KERNEL_LOOPS)) \
+        == "True"  # fmt: skip
+
+
+def test_own_process_environment_extends_and_respects_the_users_settings():
+    env = own_process_environment(WORKER_XLA_FLAGS, {"XLA_FLAGS": "--xla_cpu_enable_fast_math=false"})
+    assert env["XLA_FLAGS"] == f"{WORKER_XLA_FLAGS} --xla_cpu_enable_fast_math=false"
+    assert env["EQX_ON_ERROR"] == "nan" and env["JAX_ENABLE_X64"] == "1"
+    assert "EQX_ON_ERROR" not in own_process_environment("", {"EQX_ON_ERROR": "raise"})
+    assert "XLA_FLAGS" not in own_process_environment("", {})
 
 
 def test_only_forward_simulation_asks_for_it():
@@ -69,6 +78,31 @@ def test_only_forward_simulation_asks_for_it():
                  ["sweep", "--t1", "1", "--vary", "table.m_T=uniform:1:2", "--out", "s.pq"],
                  ["modes"], ["workspace"]):  # fmt: skip
         assert parser.parse_args(argv)._single_kernel_loops is False, argv
+
+
+_CLI = """
+import json, os, sys
+from ddts_jax.cli import main
+before = dict(os.environ)
+code = main(["simulate", "--t1", "0.02", "--rate", "100"], own_process=OWN)
+import jax, jax.numpy as jnp
+f = lambda x: jax.lax.fori_loop(0, 100, lambda i, x: jnp.sin(x) * 1.0001 + 0.1, x)
+loops = "small_call" in jax.jit(f).lower(jnp.ones(200_000)).compile().as_text()
+changed = sorted(k for k in set(before) | set(os.environ) if before.get(k) != os.environ.get(k))
+print(json.dumps([code, loops, changed, os.environ.get("XLA_FLAGS", "")]))
+"""
+
+
+def test_the_ddts_process_sets_its_own_environment_and_main_from_python_does_not():
+    code, loops, changed, flags = json.loads(
+        _python(_CLI.replace("OWN", "True"), xla_flags=STRAY, env={"DDTS_CACHE_DIR": ""}))
+    assert code == 0 and loops, (changed, flags)  # in effect, despite the user's stray token
+    assert set(changed) <= {"XLA_FLAGS", "EQX_ON_ERROR", "JAX_ENABLE_X64",
+                            "TF_CPP_MIN_LOG_LEVEL"}  # fmt: skip
+    assert flags == f"{SINGLE_KERNEL_LOOPS} {STRAY}"
+    code, loops, changed, flags = json.loads(
+        _python(_CLI.replace("OWN", "False"), xla_flags="", env={"DDTS_CACHE_DIR": ""}))
+    assert code == 0 and not loops and changed == [] and flags == ""
 
 
 _SOLVES = """

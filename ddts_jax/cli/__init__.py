@@ -10,8 +10,17 @@ one-line messages and exit statuses:
 One module per verb (`ddts_jax/cli/<verb>.py` defines `SUBCOMMAND`), listed in `VERBS`;
 `_common.py` holds what they share.  No library module imports this package.  Nothing here
 imports JAX at import time: `ddts --help`, every verb's `--help` and every argument or file
-error answer without it.  The CLI is the one place that turns on JAX's float64 mode for its
-process (`enable_float64`), just before a verb's `run` needs the library.
+error answer without it.
+
+The `ddts` command (`console_main`, also `python -m ddts_jax`) is a process of ddts_jax's
+own: after parsing its arguments, before JAX is imported, it sets in its own environment
+(`_workers.own_process_environment`): `JAX_ENABLE_X64=1` (the model needs float64),
+`EQX_ON_ERROR=nan` unless set (callback-free solves, so that the persistent cache keeps
+them), `XLA_FLAGS` with the project's flags ahead of any the environment had (for
+`ddts simulate`: single-kernel solver loops) and `TF_CPP_MIN_LOG_LEVEL=3` unless set; then
+it turns on the persistent compilation cache (`_cache.py`).  Child processes inherit these.
+`main(argv)` called from Python changes nothing of the caller's process but JAX's float64
+mode (`jax.config`), which the model needs, and the cache, which a verb turns on.
 """
 
 from __future__ import annotations
@@ -80,15 +89,11 @@ def build_parser() -> Parser:
     return parser
 
 
-def enable_float64() -> None:
-    """Turn on JAX's 64-bit mode for this process (the model needs float64).  `main` calls
-    it once, before any verb runs: through the environment when JAX is not imported yet (it
-    reads JAX_ENABLE_X64 on import, so `--help` and input errors still need no JAX), and
-    through `jax.config` when it is (`main` called from Python)."""
-    if "jax" in sys.modules:
-        sys.modules["jax"].config.update("jax_enable_x64", True)
-    else:
-        os.environ["JAX_ENABLE_X64"] = "1"
+def own_process_settings(single_kernel_loops: bool) -> None:
+    """The `ddts` process's own environment (module docs), before it imports JAX."""
+    from .._workers import SINGLE_KERNEL_LOOPS, own_process_environment
+
+    os.environ.update(own_process_environment(SINGLE_KERNEL_LOOPS if single_kernel_loops else ""))
     # XLA:CPU (jaxlib 0.10) logs two spurious error lines for every entry it loads from the
     # compilation cache ("Target machine feature +prefer-no-gather is not supported on the
     # host machine": a tuning flag, not a CPU feature); quiet XLA's C++ log unless the user
@@ -96,18 +101,29 @@ def enable_float64() -> None:
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the `ddts` command with `argv` (default `sys.argv[1:]`); return the exit status."""
+def enable_float64() -> None:
+    """JAX's 64-bit mode for a `main` called from Python (the model needs float64)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+def main(argv: Sequence[str] | None = None, *, own_process: bool = False) -> int:
+    """Run the `ddts` command with `argv` (default `sys.argv[1:]`); return the exit status.
+
+    `own_process=True` (the `ddts` command itself, `console_main`): set this process's
+    environment before JAX is imported (module docs).  From Python (the default) nothing of
+    the caller's process changes but JAX's float64 mode and, in the verbs that use it, the
+    compilation cache."""
     from .._errors import InputError
 
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
-        enable_float64()
-        if args._single_kernel_loops:  # one forward trajectory: the loop as one XLA kernel
-            from .._workers import use_single_kernel_loops
-
-            use_single_kernel_loops()
+        if own_process and "jax" not in sys.modules:
+            own_process_settings(args._single_kernel_loops)
+        else:
+            enable_float64()
         return args._run(args)
     except SystemExit as exit_:  # --help, --version
         return exit_.code if isinstance(exit_.code, int) else EXIT_OK
@@ -122,5 +138,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+def console_main() -> None:
+    """The `ddts` command (and `python -m ddts_jax`): `main` as a process of its own."""
+    sys.exit(main(own_process=True))
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

@@ -162,9 +162,9 @@ def check_keys(keys, flag: str) -> None:
 def start_library() -> None:
     """Before the library's first array: JAX's persistent compilation cache on (README,
     "Time to first result"), so that even the small eager operations load from it."""
-    from .._cache import enable_compilation_cache
+    from .._cache import CLI_MIN_COMPILE_TIME_S, enable_compilation_cache
 
-    enable_compilation_cache()
+    enable_compilation_cache(min_compile_time_s=CLI_MIN_COMPILE_TIME_S)
 
 
 def load_params_command(args: argparse.Namespace) -> tuple[Any, Any]:

@@ -20,10 +20,9 @@ import numpy as np
 import optax
 import optimistix as optx
 
-from .._cache import enable_compilation_cache
 from .._commands import AbstractCommand
 from .._errors import InputError, ParameterError
-from .._options import SolverOptions, without_host_callbacks
+from .._options import SolverOptions
 from .._params import Params, set_value, validate_params
 from ._logs import Log, column_group
 from ._loss import (
@@ -127,8 +126,7 @@ def _lm_init(solver, ys, problem, n_res: int):
     def one(y):
         return solver.init(_fn, y, problem, _OPTIONS, f_struct, None, _TAGS)
 
-    with without_host_callbacks():
-        return eqx.filter_vmap(one)(ys)
+    return eqx.filter_vmap(one)(ys)
 
 
 @eqx.filter_jit
@@ -145,8 +143,7 @@ def _lm_step(solver, ys, states, done, problem):
         res = state_out.f_info.residual
         return y_out, state_out, finished | term, result, 0.5 * jnp.sum(res**2)
 
-    with without_host_callbacks():
-        return eqx.filter_vmap(one)(ys, states, done)
+    return eqx.filter_vmap(one)(ys, states, done)
 
 
 def _jacobian_of(state):
@@ -209,7 +206,6 @@ def identify(
     """
     if removed:
         raise TypeError(_removed_message(removed))
-    enable_compilation_cache()
     rtol, atol = fit_rtol, fit_atol
     if optimizer not in OPTIMIZERS:
         raise InputError(argument="optimizer", value=optimizer,
@@ -342,8 +338,7 @@ def _loss_grad_rev(theta, problem):
         r = residuals_plain(th, problem)
         return 0.5 * jnp.sum(r**2)
 
-    with without_host_callbacks():
-        return jax.value_and_grad(loss)(theta)
+    return jax.value_and_grad(loss)(theta)
 
 
 def _run_adam(problem, ys, max_iter, learning_rate, rtol, progress):

@@ -27,7 +27,7 @@ from jaxtyping import Array, Float
 
 from .._commands import AbstractCommand
 from .._errors import InputError
-from .._options import UNSET, SolverOptions, resolve_options, without_host_callbacks
+from .._options import UNSET, SolverOptions, resolve_options
 from .._params import Params, get_value, numeric_keys, set_value
 from .._schema import did_you_mean
 from .._simulate import simulate
@@ -163,8 +163,7 @@ def residuals_and_jacobian(theta, problem: Problem) -> tuple[Array, Array]:
     """The residual vector (N,) and its Jacobian (N, p) by forward mode through the solve."""
     f = lambda th: _residuals_of(problem, predict(problem, th, forward=True))  # noqa: E731
     basis = jnp.eye(theta.size, dtype=theta.dtype)
-    with without_host_callbacks():  # (the derivative of the event root find: `_options.py`)
-        r, jt = jax.vmap(lambda v: jax.jvp(f, (theta,), (v,)))(basis)
+    r, jt = jax.vmap(lambda v: jax.jvp(f, (theta,), (v,)))(basis)
     return r[0], jt.T
 
 

@@ -26,11 +26,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._batch import simulate_batch
-from .._cache import enable_compilation_cache
+from .._cache import CLI_MIN_COMPILE_TIME_S, enable_compilation_cache
 from .._equilibrium import equilibrium
 from .._errors import ParameterError
 from .._fixed_batch import fixed_step_batch
-from .._options import SolverOptions, without_host_callbacks
+from .._options import SolverOptions
 from .._params import params_to_dict, set_value
 from .._schema import check_physical, split_key
 from .._segments import sample_times
@@ -113,8 +113,7 @@ def _chunk_function(spec: SweepSpec):
         body = _fixed_step_body(spec, with_values)
 
         def sweep_chunk_fixed(params, command, values):  # (the compiled computation's name)
-            with without_host_callbacks():
-                return body(params, command, values)
+            return body(params, command, values)
 
         fn = _COMPILED[ck] = maybe_exported(eqx.filter_jit(sweep_chunk_fixed), ck,
                                             bool(spec.metrics), "sweep_chunk_fixed")  # fmt: skip
@@ -169,8 +168,7 @@ def _chunk_function(spec: SweepSpec):
     body = shared if spec.shared_step else jax.vmap(one, in_axes=(None, None, 0))
 
     def sweep_chunk(params, command, values):  # (the name of the compiled computation)
-        with without_host_callbacks():  # (derivatives of the solve: `_options.py`)
-            return body(params, command, values)
+        return body(params, command, values)
 
     fn = _COMPILED[ck] = maybe_exported(eqx.filter_jit(sweep_chunk), ck, bool(spec.metrics))
     return fn
@@ -234,7 +232,6 @@ class ChunkRunner:
     """Runs the chunks of one sweep definition with its (cached) compiled function."""
 
     def __init__(self, spec: SweepSpec):
-        enable_compilation_cache()
         self.spec = spec
         self.metric_names = BUILTIN_METRICS + tuple(spec.metrics)
         self.grad_names = spec.gradient_names()
@@ -375,7 +372,8 @@ def run_chunk_task(key: str, spec_bytes: bytes, index: int, cache_dir: str | Non
     # A worker is a process of the library's own: it runs the model, which needs float64,
     # so it turns on JAX's 64-bit mode before it unpickles the spec's arrays.
     jax.config.update("jax_enable_x64", True)
-    enable_compilation_cache(cache_dir)
+    if cache_dir is not None:
+        enable_compilation_cache(cache_dir, min_compile_time_s=CLI_MIN_COMPILE_TIME_S)
     return runner_for(key, spec_bytes).run(index, values)
 
 

@@ -16,8 +16,8 @@ import os
 from collections.abc import Iterator, Sequence
 from typing import Any
 
-from .._cache import compilation_cache_dir, enable_compilation_cache
-from .._workers import WORKER_XLA_FLAGS, available_cores, init_worker
+from .._cache import compilation_cache_dir
+from .._workers import WORKER_XLA_FLAGS, available_cores, init_worker, own_process_environment
 from ._chunk import run_chunk_task, runner_for
 from ._spec import SweepError
 
@@ -26,8 +26,8 @@ SCHEDULER_TIMEOUT = 5.0  # s to reach an existing Dask scheduler
 
 
 def _cache_dir() -> str | None:
-    """The compilation cache folder the workers share (this process's)."""
-    enable_compilation_cache()
+    """The compilation cache folder the workers share: this process's, when it has one
+    (`_cache.py`: the library does not turn the cache on by itself)."""
     return compilation_cache_dir()
 
 
@@ -125,7 +125,7 @@ class Dask:
             self.cluster = LocalCluster(
                 n_workers=self.workers, threads_per_worker=1, processes=True,
                 dashboard_address=None, silence_logs=logging.ERROR,
-                env={"XLA_FLAGS": WORKER_XLA_FLAGS} if self.workers > 1 else {},
+                env=own_process_environment(WORKER_XLA_FLAGS if self.workers > 1 else ""),
             )  # fmt: skip
             self.client = Client(self.cluster)
 

@@ -32,7 +32,7 @@ from typing import Any
 import equinox as eqx
 import jax
 
-from .._cache import compilation_cache_dir, enable_compilation_cache
+from .._cache import compilation_cache_dir
 
 FOLDER = "ddts_sweep_exports"
 _DEPENDENCIES = ("jax", "jaxlib", "equinox", "diffrax", "optimistix", "lineax")
@@ -196,7 +196,6 @@ def maybe_exported(traced, compile_key: tuple, has_user_metrics: bool,
     """`traced` behind an `ExportedChunk` where that is possible (module docs), else as is."""
     if has_user_metrics or not available():
         return traced
-    enable_compilation_cache()
     folder = compilation_cache_dir()
     if folder is None:
         return traced
