@@ -1,7 +1,9 @@
-"""The persistent compilation cache: a second process loads the compiled `simulate`,
-`simulate_batch`, `initial_state`, identification Jacobian and sweep chunk instead of
-compiling them (no computation refused for host callbacks), and the results are the same
-bits with and without the cache.
+"""The persistent compilation cache: with the cache turned on as the README says (an
+explicit `enable_compilation_cache()`, `EQX_ON_ERROR=nan` in the environment), a second
+process loads the compiled `simulate`, `simulate_batch`, `initial_state`, identification
+Jacobian and sweep chunk instead of compiling them (no computation refused for host
+callbacks), and the results are the same bits with and without the cache.  Without the
+explicit call the library leaves JAX's cache settings alone.
 
 Each run is a fresh Python process (`CHILD` below) with `DDTS_CACHE_DIR` set; JAX's own
 cache log says what was written, refused and hit.  Short horizons (0.05 s) and B = 2.
@@ -43,6 +45,9 @@ jax.config.update("jax_enable_x64", True)
 import ddts_jax as ddts
 
 out_path, which = sys.argv[1], sys.argv[2].split(",")
+if sys.argv[4] == "enable":
+    ddts.enable_compilation_cache(min_compile_time_s=0.0)
+config_before = dict(jax.config.values)
 params, command = ddts.load_params(), ddts.load_command()
 T = 0.05
 results = {}
@@ -79,7 +84,9 @@ print(json.dumps({
     "hits": [m.split("'")[1] for m in records if m.startswith("Persistent compilation cache hit")],
     "written": [m.split()[1] for m in records if m.startswith("Writing ")],
     "refused": [m for m in records if "host callbacks" in m],
-    "cache_dir": ddts._cache.compilation_cache_dir(),
+    "cache_dir": jax.config.jax_compilation_cache_dir or None,
+    "config_changed": sorted(k for k, v in jax.config.values.items()  # (options that
+                             if k in config_before and config_before[k] != v),  # JAX adds later)
 }))
 '''
 
@@ -94,11 +101,13 @@ COMPUTATIONS = {
 WHICH = ",".join(COMPUTATIONS)
 
 
-def _run(tmp_path, name, cache_dir, which=WHICH):
-    env = dict(os.environ, DDTS_CACHE_DIR=str(cache_dir), PYTHONPATH=str(ROOT))
+def _run(tmp_path, name, cache_dir, which=WHICH, enable=True):
+    env = dict(os.environ, DDTS_CACHE_DIR=str(cache_dir), PYTHONPATH=str(ROOT),
+               EQX_ON_ERROR="nan")  # fmt: skip
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     out = tmp_path / f"{name}.npz"
-    proc = subprocess.run([sys.executable, "-c", CHILD, str(out), which, str(tmp_path / "log.csv")],
+    proc = subprocess.run([sys.executable, "-c", CHILD, str(out), which, str(tmp_path / "log.csv"),
+                           "enable" if enable else "no"],
                           env=env, capture_output=True, text=True, timeout=1800)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -128,11 +137,19 @@ def test_second_process_hits_the_cache_with_the_same_results(tmp_path):
     np.testing.assert_array_equal(res0["simulate"], res1["simulate"])
 
 
+def test_the_library_does_not_turn_the_cache_on(tmp_path):
+    cache = tmp_path / "cache"
+    report, _ = _run(tmp_path, "library", cache, which="initial_state,simulate", enable=False)
+    assert report["cache_dir"] is None and report["written"] == [], report
+    assert report["config_changed"] == [], report["config_changed"]
+    assert not cache.exists()
+
+
 def test_cache_is_not_enabled_over_a_users_own_folder(tmp_path):
     mine = str(tmp_path / "mine")
     code = (f"import jax; jax.config.update('jax_compilation_cache_dir', {mine!r})\n"
             "from ddts_jax._cache import enable_compilation_cache, compilation_cache_dir\n"
-            "enable_compilation_cache(); enable_compilation_cache()\n"
+            "enable_compilation_cache(); enable_compilation_cache(min_compile_time_s=0)\n"
             "print(compilation_cache_dir(),"
             " jax.config.jax_persistent_cache_min_compile_time_secs)")
     env = dict(os.environ, DDTS_CACHE_DIR=str(tmp_path / "ours"), PYTHONPATH=str(ROOT))
