@@ -157,3 +157,25 @@ def test_cache_is_not_enabled_over_a_users_own_folder(tmp_path):
                          timeout=300).stdout.split()  # fmt: skip
     assert out == [str(tmp_path / "mine"), "1.0"]  # the user's folder and JAX's threshold
     assert not (tmp_path / "ours").exists()
+
+
+def test_sweep_exports_of_other_versions_are_pruned(tmp_path):
+    import time
+
+    from ddts_jax.sweep import _export
+
+    prefix = _export.version_prefix()
+    stale = tmp_path / "0123456789ab-oldkey.jaxexport"  # another version's export
+    stale.write_bytes(b"x")
+    mine = []
+    for k in range(5):
+        path = tmp_path / f"{prefix}-key{k}.jaxexport"
+        path.write_bytes(b"y")
+        t = time.time() - 100 + k  # key4 the newest
+        os.utime(path, (t, t))
+        mine.append(path)
+    other = tmp_path / "notes.txt"  # not an export: never touched
+    other.write_text("keep")
+    removed = _export.prune(tmp_path, keep=3)
+    assert sorted(removed) == sorted([stale, mine[0], mine[1]])
+    assert sorted(tmp_path.iterdir()) == sorted([*mine[2:], other])

@@ -17,7 +17,10 @@ parameters and the command, the versions of JAX, jaxlib, equinox, diffrax, optim
 lineax, and a hash of ddts_jax's own source files.  Used only when the compilation cache
 is on, the sweep has no user metrics (their code is not in the key) and `jax.export` can
 serialize (it needs the `flatbuffers` package); otherwise the chunk function is traced as
-before.  A file that cannot be read is ignored and written anew.
+before.  A file that cannot be read is ignored and written anew.  File names start with a
+hash of the versions (`version_prefix`); each write removes the exports of other versions and
+keeps the newest `MAX_EXPORTS` of this one (`prune`), so the folder does not grow with every
+change of the source.
 """
 
 from __future__ import annotations
@@ -70,6 +73,40 @@ def _versions() -> dict[str, str]:
     return out
 
 
+#: exports kept per version of ddts_jax and its dependencies (the newest; module docs)
+MAX_EXPORTS = 32
+
+
+def version_prefix() -> str:
+    """The file-name prefix of this version's exports: a hash of ddts_jax's source and the
+    dependencies' versions (an export of another version is never loaded again)."""
+    text = json.dumps([source_hash(), _versions()], sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def prune(folder: Path, keep: int = MAX_EXPORTS) -> list[Path]:
+    """Remove the exports of other versions from `folder`, and all but the `keep` most
+    recently written of this version's; returns the files removed.  Files another process
+    removes meanwhile are skipped."""
+    prefix = version_prefix() + "-"
+    files = []
+    for path in folder.glob("*.jaxexport"):
+        try:
+            files.append((path.stat().st_mtime, path))
+        except OSError:
+            continue
+    mine = sorted((f for f in files if f[1].name.startswith(prefix)), reverse=True)
+    stale = [p for _, p in files if not p.name.startswith(prefix)] + [p for _, p in mine[keep:]]
+    removed = []
+    for path in stale:
+        try:
+            path.unlink()
+            removed.append(path)
+        except OSError:
+            pass
+    return removed
+
+
 class ExportedChunk:
     """`fn(params, command, values)` through a `jax.export`ed copy of `traced` (the jitted
     chunk function), loaded from or written to the export folder on the first call."""
@@ -103,7 +140,7 @@ class ExportedChunk:
 
     def _prepare(self, leaves, trees, values) -> None:
         tp, sp, tc, sc = trees
-        path = self.folder / f"{self._key(leaves, trees, values)}.jaxexport"
+        path = self.folder / f"{version_prefix()}-{self._key(leaves, trees, values)}.jaxexport"
         exported = None
         try:
             exported = jax.export.deserialize(bytearray(path.read_bytes()))
@@ -129,6 +166,7 @@ class ExportedChunk:
                 tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
                 tmp.write_bytes(exported.serialize())
                 os.replace(tmp, path)
+                prune(self.folder)
             except OSError:
                 pass  # a read-only cache: this process still uses its export
         def call(*args):
