@@ -85,9 +85,9 @@ def _engine_child(a: dict) -> None:
     """One engine worker: pinned to core a["core"] with one XLA thread (set before JAX
     starts, as the sweep's workers are), compiles its engine, prints READY; on each GO runs
     its share of the chunks (every `workers`-th, as B-member calls) and prints DONE wall."""
-    from ddts_jax._workers import WORKER_XLA_FLAGS, add_xla_flags, pin_to_core
+    from ddts_jax._workers import WORKER_XLA_FLAGS, own_process_environment, pin_to_core
 
-    add_xla_flags(WORKER_XLA_FLAGS)
+    os.environ.update(own_process_environment(WORKER_XLA_FLAGS))  # as the sweep's workers
     pinned = pin_to_core(a["core"])
     t = time.perf_counter()
     import jax
@@ -201,14 +201,21 @@ def _engine(n, t1, workers, chunk, accuracy, kind, rounds):
 
 
 def _sweep_child(a: dict) -> None:
-    """(b): one `run_sweep` in this fresh process (its DDTS_CACHE_DIR from the parent),
-    timed around the call, with the time each chunk was stored."""
+    """(b): one `run_sweep` in this fresh process (its DDTS_CACHE_DIR from the parent), set
+    up as the `ddts sweep` process is (its own environment and the cache on), timed around
+    the call, with the time each chunk was stored."""
     import tempfile
 
+    from ddts_jax._workers import own_process_environment
+
+    os.environ.update(own_process_environment())  # before JAX, as `ddts` does
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    from ddts_jax._cache import CLI_MIN_COMPILE_TIME_S, enable_compilation_cache
     from ddts_jax.sweep import run_sweep
+
+    enable_compilation_cache(min_compile_time_s=CLI_MIN_COMPILE_TIME_S)
 
     spec = make_spec(a["n"], a["t1"], a["chunk"], seed=a["seed"], accuracy=a["accuracy"])
     done = []

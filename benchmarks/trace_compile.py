@@ -65,6 +65,8 @@ import ddts_jax as ddts
 
 try:
     from ddts_jax._cache import enable_compilation_cache
+
+    enable_compilation_cache(min_compile_time_s=0.0)  # (the library does not turn it on)
 except ImportError:  # a version without it: configure JAX's cache directly
     jax.config.update("jax_compilation_cache_dir", os.environ["DDTS_CACHE_DIR"])
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
@@ -126,7 +128,7 @@ ENTRIES = ("initial_state", "simulate", "simulate_batch", "jacobian", "sweep_chu
 
 
 def run_child(src: Path, which: str, cache: Path, tmp: Path) -> dict:
-    env = dict(os.environ, DDTS_CACHE_DIR=str(cache), PYTHONPATH=str(src))
+    env = dict(os.environ, DDTS_CACHE_DIR=str(cache), PYTHONPATH=str(src), EQX_ON_ERROR="nan")
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     proc = subprocess.run([sys.executable, "-c", CHILD, which, str(T1), str(tmp / "log.csv")],
                           env=env, capture_output=True, text=True, cwd=tmp)  # fmt: skip
