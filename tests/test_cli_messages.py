@@ -46,3 +46,16 @@ def test_params_filter_suggests_a_close_key(capsys, typo, hint):
     assert main(["params", typo]) == 2
     err = capsys.readouterr().err.strip()
     assert err.endswith(f"(did you mean {hint!r}?)"), err
+
+
+def test_freqresp_title_gives_the_amplitude_with_its_unit(tmp_path, monkeypatch):
+    from ddts_jax.analysis import _plots
+
+    titles = []
+    real = _plots.plot_bode
+    monkeypatch.setattr(_plots, "plot_bode", lambda b, t="": titles.append(t) or real(b, t))
+    for axis, unit in (("y_I", "m"), ("phi", "rad")):
+        argv = ["freqresp", "--axis", axis, "--amplitude", "0.001", "--fmin", "1", "--fmax",
+                "10", "--n", "4", "--method", "linear", "--plot", str(tmp_path / "b.png")]
+        assert main(argv) == 0
+        assert f"(amplitude 0.001 {unit})" in titles[-1], titles

@@ -121,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
     if args.plot is not None:
         from ..analysis._plots import plot_bode
 
-        t = f"Command {args.axis} (amplitude {args.amplitude:g}) -> table pose"
+        unit = "rad" if args.axis in ("theta", "psi", "phi") else "m"
+        t = f"Command {args.axis} (amplitude {args.amplitude:g} {unit}) -> table pose"
         files.append((args.plot, figure_writer(plot_bode(bodes, t))))
     write_outputs(files)
     return EXIT_OK
