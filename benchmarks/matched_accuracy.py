@@ -45,7 +45,8 @@ B_PROC = 512
 N_PROC = 2
 ROUNDS = 3
 RATE_OUT = 100.0
-BASE_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+BASE_FLAGS = R.PAIR_XLA_FLAGS  # the sweep workers' flags (ddts_jax/_workers.py): each variant
+# below adds its flag after them, and every token is a flag, so each variant is in effect
 NUMBA_RK4_DT = 3.6e-3
 
 #: throughput methods: name -> spec (interpreted by the worker)

@@ -30,7 +30,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 N_CALLS = 2000
 BATCHES = (64, 256, 512)
-FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+FLAGS = "--xla_cpu_multi_thread_eigen=false"  # the sweep workers' flag (ddts_jax/_workers.py)
 
 
 def _use_reductions():
