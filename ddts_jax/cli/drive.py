@@ -151,6 +151,7 @@ def run(args: argparse.Namespace) -> int:
 
     from .._commands import TableCommand
     from ..drive import DriveLimits, iterate
+    from ..drive._result import format_errors
     from ..io import command_to_dict, load_params, read_pose_table
 
     t, poses = read_pose_table(args.target)  # InputError naming the file: exit 2
@@ -163,9 +164,18 @@ def run(args: argparse.Namespace) -> int:
                          command_acceleration=args.max_command_acceleration)  # fmt: skip
 
     def progress(rec):
-        say(f"iteration {rec['iteration']} ({rec['method']}): peak error "
-            f"{rec['peak_error']:.3e}, rms {rec['rms_error']:.3e}"
-            + ("" if rec["accepted"] else " (rejected)"))  # fmt: skip
+        head = f"iteration {rec['iteration']} ({rec['method']})"
+        if rec["failures"]:
+            say(f"{head}: failed: {rec['status']}"
+                + ("" if rec["accepted"] else " (rejected)"))  # fmt: skip
+            return
+        line = (f"{head}: {format_errors(rec)}; {format_errors(rec, 'rms')} "
+                "(against the target)")  # fmt: skip
+        if rec["step_limited"] and rec["accepted"]:
+            line += " (step reduced locally at a limit)"
+        if not rec["accepted"]:
+            line += " (rejected" + (f": {rec['violations'][0]}" if rec["violations"] else "") + ")"
+        say(line)
 
     say(f"drive iteration on {args.target} (t = 0 .. {float(t[-1]):g} s), compiling ...")
     res = iterate(params, target, float(t[-1]), method=args.method,
@@ -173,15 +183,21 @@ def run(args: argparse.Namespace) -> int:
                   rate=args.rate, settle=args.settle, limits=limits, robust=args.robust,
                   progress=progress)  # fmt: skip
 
-    csv_name = args.out.name
-    lines = ["t," + ",".join(AXES)]
-    lines += [",".join(repr(float(x)) for x in (ti, *row))
-              for ti, row in zip(res.t_knots, res.values, strict=True)]  # fmt: skip
-    toml_text = ("# DDTS drive written by ddts drive (replay: ddts simulate --command "
-                 f"{args.out.with_suffix('.toml').name} --t1 {float(t[-1]):g}).\n\n")
-    toml_text += tomli_w.dumps(command_to_dict(res.drive, csv_name))
-    outputs = [(args.out, bytes_writer(("\n".join(lines) + "\n").encode())),
-               (args.out.with_suffix(".toml"), bytes_writer(toml_text.encode()))]  # fmt: skip
+    if res.limited:
+        say("target limited where it exceeds a limit: " + "; ".join(
+            f"t = {w['t_start']:.3g} .. {w['t_stop']:.3g} s ({w['limit']}, leg {w['leg']})"
+            for w in res.limited))  # fmt: skip
+    outputs = []
+    if res.failure is None:  # a drive to write
+        csv_name = args.out.name
+        lines = ["t," + ",".join(AXES)]
+        lines += [",".join(repr(float(x)) for x in (ti, *row))
+                  for ti, row in zip(res.t_knots, res.values, strict=True)]  # fmt: skip
+        toml_text = ("# DDTS drive written by ddts drive (replay: ddts simulate --command "
+                     f"{args.out.with_suffix('.toml').name} --t1 {float(t[-1]):g}).\n\n")
+        toml_text += tomli_w.dumps(command_to_dict(res.drive, csv_name))
+        outputs += [(args.out, bytes_writer(("\n".join(lines) + "\n").encode())),
+                    (args.out.with_suffix(".toml"), bytes_writer(toml_text.encode()))]  # fmt: skip
     if args.report is not None:
         rep = res.report() | {"target": str(args.target),
                               "params": source_name(args.params, "ddts_reference")}
@@ -191,7 +207,7 @@ def run(args: argparse.Namespace) -> int:
 
         outputs.append((args.plot, figure_writer(plot_drive(res))))
     write_outputs(outputs)
-    if not res.feasible:
+    if not res.ok:
         fail(res.message())
         return EXIT_FAILED
     print(f"ddts: {res.message()}")

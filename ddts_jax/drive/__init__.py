@@ -4,8 +4,10 @@
 (save it with `DriveResult.save` or `ddts_jax.save_command`).  Two methods: the classic FRF
 update with the regularised inverse of the linearised closed loop, and Gauss-Newton on the
 nonlinear model (batched forward-mode autodiff through the solve) in an FRF-preconditioned
-subspace.  Facility limits (`DriveLimits`) are checked on every candidate; `robustness`
-replays a drive on perturbed facilities.  See docs/drive.md.
+subspace.  Every trial is read through its `Status` (`solution_failure`); the facility
+limits (`DriveLimits`) are enforced locally in time (the target limited in windows where it
+exceeds one, a candidate's step reduced there); `robustness` replays a drive on perturbed
+facilities.  See docs/drive.md.
 """
 
 from ._frf import (
@@ -23,12 +25,17 @@ from ._iterate import (
     iterate as iterate,
     peak_error as peak_error,
 )
+from ._result import split_errors as split_errors
 from ._limits import (
     LIMIT_NAMES as LIMIT_NAMES,
     DriveLimits as DriveLimits,
+    Failure as Failure,
     LimitViolation as LimitViolation,
     check_kinematics as check_kinematics,
     check_response as check_response,
+    kinematic_limits as kinematic_limits,
+    response_limits as response_limits,
+    solution_failure as solution_failure,
 )
 from ._robust import (
     ROBUST_KEYS as ROBUST_KEYS,

@@ -3,18 +3,21 @@
 Iteration 0 is the plain command (the target itself, resampled on the knot grid).  Each
 iteration simulates the current drive on the nonlinear model, takes the pose error against
 the target and corrects the drive, by the FRF update (`_frf.py`) or by Gauss-Newton in an
-FRF-preconditioned subspace (`_gn.py`, started from the FRF method's first iterate).  Every
-candidate is checked against the facility limits (`_limits.py`): one that exceeds a limit is
-retried with half the step (twice), then the iteration stops.  The result is the best
-iterate that respects every limit.  A target whose motion itself exceeds a limit (stroke,
-leg velocity, commanded acceleration) is followed as well as the limits allow: the
-iteration aims at the target scaled about its pose at t = 0 by the largest factor that
-keeps it inside, and the result names the limit, the leg and the time.
+FRF-preconditioned subspace (`_gn.py`, started from the FRF method's first iterate).
+
+Every trial (the plain command, each candidate, and under `robust` each perturbed facility)
+is read through its `Status` and checked against the facility limits (`_limits.py`).  The
+limits are enforced locally in time (`_enforce.py`): a target that exceeds a limit is
+limited in windows about where it does (the iteration aims at that limited target; errors
+are reported against the original one), and a candidate over a limit is retried with the
+step reduced in windows about where it exceeds, then dropped.  A candidate that fails (a
+solver failure, a non-finite state, ...) is retried with half the step, then dropped; a
+plain command that fails ends the iteration (`DriveResult.failure`).  The result is the best
+iterate that respects every limit and completed on every facility.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Callable, Sequence
 
@@ -25,11 +28,30 @@ from .._commands import POSE_NAMES, AbstractCommand, TableCommand
 from .._errors import InputError
 from .._params import Params
 from .._simulate import sample_times, simulate
+from .._status import Status
+from ._enforce import deepen, limit_motion
+from ._enforce import mask as enforce_mask
 from ._frf import closed_loop_frf, frequencies, frf_inverse
-from ._gn import directions, lm_coefficients, response_and_jacobian, windows
+from ._gn import directions, lm_coefficients, response_and_jacobian
+from ._gn import windows as windows_gn
 from ._grid import SplineMap, knot_grid, sample_command, table_command
-from ._limits import DriveLimits, LimitViolation, check_kinematics, check_response, margins
-from ._robust import ROBUST_KEYS, ROBUST_REL, batch_response, perturbed_facilities
+from ._limits import (
+    DriveLimits,
+    check_kinematics,
+    kinematic_limits,
+    margins,
+    response_limits,
+    solution_failure,
+)
+from ._result import (
+    DriveResult as DriveResult,
+    _finite,
+    peak_by_axis as peak_by_axis,
+    peak_error as peak_error,
+    rms_error as rms_error,
+    split_errors,
+)
+from ._robust import ROBUST_KEYS, ROBUST_REL, batch_solutions, perturbed_facilities
 
 METHODS = ("frf", "gauss-newton")
 
@@ -44,127 +66,6 @@ def error_weights(t: np.ndarray, settle: float) -> np.ndarray:
         return np.ones_like(t)
     x = np.clip((t - 0.5 * settle) / (0.5 * settle), 0.0, 1.0)
     return 0.5 * (1.0 - np.cos(np.pi * x))
-
-
-def peak_error(error: np.ndarray, t: np.ndarray, settle: float, axes: Sequence[int]) -> float:
-    """max over t >= settle and the axes of |error| (m for translations, rad for rotations;
-    NaN samples, after a failed run, count as infinite)."""
-    e = np.abs(np.asarray(error)[t >= settle][:, list(axes)])
-    return float(np.max(np.where(np.isfinite(e), e, np.inf))) if e.size else 0.0
-
-
-def rms_error(error: np.ndarray, t: np.ndarray, settle: float, axes: Sequence[int]) -> float:
-    e = np.asarray(error)[t >= settle][:, list(axes)]
-    return float(np.sqrt(np.mean(e**2))) if e.size else 0.0
-
-
-def peak_by_axis(error: np.ndarray, t: np.ndarray, settle: float) -> dict[str, float]:
-    e = np.abs(np.asarray(error)[t >= settle])
-    return {n: float(np.max(e[:, j])) if e.size else 0.0 for j, n in enumerate(POSE_NAMES)}
-
-
-# --- the result ----------------------------------------------------------------------------
-
-
-@dataclasses.dataclass
-class DriveResult:
-    """Outcome of `iterate` (host-side NumPy values).
-
-    - `drive`: the best drive that respects the limits, a `TableCommand` on the knots
-      `t_knots` with values `values` (n, 6); `save(path)` writes it as a command file.
-    - `t`, `target`, `pose_before`, `pose_after`: the evaluation grid (the `rate` of
-      `iterate`), the target and the table pose with the plain command and with the drive.
-    - `peak_before`, `peak_after`, `improvement`: peak pose error over t >= `settle` and
-      the iterated axes (m and rad), and their ratio; `rms_*` likewise.
-    - `history`: one dict per iteration (`iteration`, `peak_error`, `rms_error`,
-      `peak_by_axis`, `accepted`, `step`, `violations`, `wall_s`).
-    - `violations`: the limits that stopped or scaled the iteration (`LimitViolation`);
-      empty when none was reached.  `scale`: the factor the target was scaled by to fit
-      the limits (1 when it fits).  `margins`: the largest value of each limited quantity.
-    - `robust`: for `robust=True`, the facilities optimised over and their peak errors.
-    """
-
-    drive: TableCommand
-    t_knots: np.ndarray
-    values: np.ndarray
-    t: np.ndarray
-    target: np.ndarray
-    pose_before: np.ndarray
-    pose_after: np.ndarray
-    axes: tuple[str, ...]
-    settle: float
-    method: str
-    history: list[dict]
-    best_iteration: int
-    peak_before: float
-    peak_after: float
-    rms_before: float
-    rms_after: float
-    violations: list[LimitViolation]
-    scale: float
-    margins: dict
-    limits: DriveLimits
-    wall_s: float
-    settings: dict
-    robust: dict | None = None
-
-    @property
-    def improvement(self) -> float:
-        return self.peak_before / self.peak_after if self.peak_after > 0 else float("inf")
-
-    @property
-    def feasible(self) -> bool:
-        """True when no limit was reached (the drive is then the unconstrained best)."""
-        return not self.violations
-
-    def message(self) -> str:
-        """One line: the improvement, or the limit (leg, time) that stopped the iteration."""
-        head = (f"peak pose error {self.peak_before:.3e} -> {self.peak_after:.3e} "
-                f"({self.improvement:.1f}x, iteration {self.best_iteration})")  # fmt: skip
-        if self.feasible:
-            return head
-        first = self.violations[0].message()
-        extra = f"; target scaled by {self.scale:.3g} to fit" if self.scale < 1 else ""
-        return f"{first}; best feasible drive: {head}{extra}"
-
-    def report(self) -> dict:
-        """The JSON report (plain Python values)."""
-        return {
-            "method": self.method,
-            "axes": list(self.axes),
-            "settle_s": self.settle,
-            "peak_error_before": self.peak_before,
-            "peak_error_after": self.peak_after,
-            "rms_error_before": self.rms_before,
-            "rms_error_after": self.rms_after,
-            "improvement": self.improvement,
-            "peak_by_axis_before": peak_by_axis(self.target - self.pose_before, self.t,
-                                                self.settle),
-            "peak_by_axis_after": peak_by_axis(self.target - self.pose_after, self.t,
-                                               self.settle),
-            "best_iteration": self.best_iteration,
-            "iterations": self.history,
-            "feasible": self.feasible,
-            "violations": [v.to_dict() for v in self.violations],
-            "target_scale": self.scale,
-            "message": self.message(),
-            "margins": self.margins,
-            "limits": dataclasses.asdict(self.limits),
-            "knots": int(self.t_knots.size),
-            "knot_spacing_s": float(self.t_knots[1] - self.t_knots[0]),
-            "wall_s": self.wall_s,
-            "settings": self.settings,
-            "robust": self.robust,
-        }
-
-    def save(self, path) -> None:
-        """Write the drive as a command file: `path` with suffix `.toml` and its pose
-        table beside it with suffix `.csv` (each written atomically)."""
-        from pathlib import Path
-
-        from ..io import save_command
-
-        save_command(self.drive, Path(path).with_suffix(".toml"))
 
 
 # --- the iteration -------------------------------------------------------------------------
@@ -233,6 +134,7 @@ def iterate(
     rtol: float = 1e-6,
     max_steps: int = 100_000,
     tol: float = 0.0,
+    limit_pad: float = 0.05,
     progress: Callable[[dict], None] | None = None,
 ) -> DriveResult:
     """Find the command (the drive) that makes the table reproduce the target motion.
@@ -253,7 +155,10 @@ def iterate(
     - `settle`: the error before t = settle is not counted (the table starts at rest: a
       target that is already moving at t = 0 cannot be followed at first).
     - `limits`: `DriveLimits` (stroke margin, leg velocity, pressure deviation, commanded
-      acceleration); default `DriveLimits()`.
+      acceleration); default `DriveLimits()`.  Enforced: the returned drive respects each
+      of them (on every facility under `robust`) unless the plain command itself cannot be
+      made to (`DriveResult.stopped` says so); a target beyond them is limited locally
+      (`DriveResult.limited`).
     - `mu`, `f_pass`, `f_stop`, `gain`: the FRF inverse's regularisation, its taper (Hz)
       and the relaxation of the update.  `gn_windows`: time windows of the Gauss-Newton
       subspace (default one per 2 s).
@@ -262,9 +167,14 @@ def iterate(
       the best iterate is the one with the smallest worst-facility peak error (FRF only).
     - `rtol`, `max_steps`: the simulations' tolerance and step budget.
     - `tol`: stop when the peak error is at most `tol`.
+    - `limit_pad`: the taper, s, of the windows in which the target or a step is limited
+      (at least 3 knot spacings).
     - `progress`: called with each iteration's record.
 
-    **Returns:** a `DriveResult`.  Raises `InputError` naming the argument for bad options.
+    **Returns:** a `DriveResult` (`message()` says what was returned and why; `ok` is False
+    when the plain command failed, the target was limited where the error counts, or a limit
+    or a failure stopped the iteration).  Raises `InputError` naming the argument for bad
+    options; a failed simulation is data in the result, never an exception.
     """
     t_start = time.perf_counter()
     limits = DriveLimits() if limits is None else limits
@@ -298,149 +208,235 @@ def iterate(
     r_f = sample_command(target, tf)
     w_k = error_weights(tk, settle)[:, None]
     batch = perturbed_facilities(params, robust_keys, robust_rel)[0] if robust else None
+    iterated = np.isin(np.arange(6), ax)
+    pad = max(float(limit_pad), 3.0 * float(tk[1] - tk[0]))
+    aim = {"f": r_f}  # the reference the update aims at: the target, limited where needed
 
     def evaluate(values):
         cmd = table_command(tk, values, external)
         sol = simulate(params, cmd, t1, rate=rate, rtol=rtol, max_steps=max_steps, throw=False)
         pose = np.asarray(sol.pose)
-        viol = check_response(params, sol, limits)
-        viol += check_kinematics(params, cmd, tf, limits, "drive")
-        viol = [v for v in viol if v.limit != "command acceleration" or v.where == "drive"]
-        # errors against the reference (the target, scaled when the limits need it): on
-        # the facility, then on each member of the robust batch
-        ref_f = np.where(iterated, _scaled(r_f[0], r_f, scale), r_f)
-        errs = [ref_f - pose]
-        if batch is not None:
-            pb, status, _ = batch_response(batch, cmd, t1, rate, rtol, max_steps)
-            errs += list(ref_f[None] - pb)
-        peaks = [peak_error(e, tf, settle, ax) for e in errs]
-        return {"cmd": cmd, "sol": sol, "pose": pose, "viol": viol, "errors": errs,
-                "peak": max(peaks), "peak_target": peak_error(r_f - pose, tf, settle, ax),
+        fails = [f for f in [solution_failure(params, sol)] if f is not None]
+        viol, times = response_limits(params, sol, limits)
+        kv, kt = kinematic_limits(params, cmd, tf, limits, "drive")
+        viol, times = viol + kv, np.concatenate([times, kt])
+        poses = [pose]
+        if batch is not None:  # every perturbed facility: its status and its limits
+            for i, sb in enumerate(batch_solutions(batch, cmd, t1, rate, rtol, max_steps)):
+                f = solution_failure(params, sb, facility=i)
+                fails += [f] if f is not None else []
+                v, ti = response_limits(params, sb, limits, facility=i)
+                viol, times = viol + v, np.concatenate([times, ti])
+                poses.append(sb.pose)
+        errs = [aim["f"] - p for p in poses]  # against the aim: the update, the selection
+        e_t = [r_f - p for p in poses]  # against the original target: what is reported
+        peaks = [peak_error(e, tf, settle, ax) for e in e_t]
+        return {"cmd": cmd, "sol": sol, "pose": pose, "viol": viol, "times": times,
+                "failures": fails, "hard": any(f.status != Status.STROKE for f in fails),
+                "errors": errs,
+                "peak": max(peak_error(e, tf, settle, ax) for e in errs),
+                "rms": float(np.sqrt(np.mean([rms_error(e, tf, settle, ax)**2 for e in errs]))),
+                "peak_target": peaks[0], "rms_target": rms_error(e_t[0], tf, settle, ax),
+                "split": split_errors(e_t[0], tf, settle, ax),
                 "peak_batch": max(peaks[1:]) if batch is not None else None,
-                "peak_reference": peaks[0] if scale < 1 else None,
-                "rms": float(np.sqrt(np.mean([rms_error(e, tf, settle, ax)**2 for e in errs])))}  # fmt: skip
+                "peaks_batch": peaks[1:]}  # fmt: skip
 
-    # the target itself, scaled to what the limits allow kinematically
-    iterated = np.isin(np.arange(6), ax)[None, :]
-    scale, violations = _fit_kinematics(params, tk, tf, r_k, external, limits)
-    ref = _scaled(r_k[0], r_k, scale)
-    d = np.where(iterated, ref, r_k)
-    cur = evaluate(d)
-    for _ in range(8):  # the plain command must be feasible: scale further if it is not
-        if not cur["viol"]:
+    # the target, limited locally where it exceeds a limit followed exactly (no simulation)
+    def kin_check(values):
+        return kinematic_limits(params, table_command(tk, values, external), tf, limits,
+                                "target")  # fmt: skip
+
+    windows, scale = [], 1.0
+    violations, times = kin_check(r_k)
+    violations, now, ref_k = list(violations), list(violations), r_k
+    for _ in range(80):
+        if not times.size:
             break
-        violations = violations or list(cur["viol"])
-        scale *= 0.8
-        ref = _scaled(r_k[0], r_k, scale)
-        d = np.where(iterated, ref, r_k)
-        cur = evaluate(d)
-    plain = cur
-    history = [_record(0, method, cur, tf, settle, True, 0.0, t_start)]
+        deepen(windows, times, now, pad, 0.85, t1)
+        ref_k = limit_motion(r_k, tk, iterated, windows)
+        now, times = kin_check(ref_k)
+    if times.size:  # local limiting did not fit: scale the whole target (the fallback)
+        windows = []
+        scale = _fit_kinematics(params, tk, tf, r_k, external, limits)[0]
+        ref_k = np.where(iterated, _scaled(r_k[0], r_k, scale), r_k)
+
+    def set_aim(values):
+        delta = table_command(tk, values - r_k, None)
+        aim["f"] = r_f + sample_command(delta, tf) if windows or scale < 1 else r_f
+
+    # the plain command: the (limited) target; limited further where its response exceeds
+    set_aim(ref_k)
+    cur = evaluate(ref_k)
+    for _ in range(8):
+        if cur["hard"] or not (cur["viol"] or cur["failures"]):
+            break
+        violations += [v for v in cur["viol"][:1] if not violations]
+        deepen(windows, cur["times"], cur["viol"], pad, 0.7, t1)
+        ref_k = limit_motion(r_k, tk, iterated, windows)
+        if scale < 1:
+            ref_k = np.where(iterated, _scaled(r_k[0], ref_k, scale), r_k)
+        set_aim(ref_k)
+        cur = evaluate(ref_k)
+    d, plain = ref_k, cur
+    history = [_record(0, method, cur, tf, settle, True, 0.0, False, [], t_start)]
     if progress is not None:
         progress(history[-1])
+    limited = [w.to_dict(t1) for w in windows]
+    outside = np.ones((tf.size, 1))  # 0 in the windows where the target was limited
+    for w in limited:
+        outside[(tf >= w["t_start"]) & (tf <= w["t_stop"])] = 0.0
+
+    def result(best_k, values, state, stopped, failure=None):
+        e_before, e_after = r_f - plain["pose"], r_f - state["pose"]
+        robust_info = None
+        if batch is not None:
+            robust_info = {
+                "keys": list(robust_keys), "rel": robust_rel,
+                "facilities": len(plain["peaks_batch"]),
+                "peak_error_before": [_finite(p) for p in plain["peaks_batch"]],
+                "peak_error_after": [_finite(p) for p in state["peaks_batch"]],
+                "worst_before": _finite(plain["peak_batch"]),
+                "worst_after": _finite(state["peak_batch"]),
+                "failures_after": [f.to_dict() for f in state["failures"]],
+            }  # fmt: skip
+        return DriveResult(
+            drive=state["cmd"], t_knots=tk, values=values, t=tf, target=r_f,
+            reference=aim["f"], pose_before=plain["pose"], pose_after=state["pose"],
+            axes=tuple(POSE_NAMES[j] for j in ax), settle=float(settle), method=method,
+            history=history, best_iteration=int(best_k),
+            peak_before=peak_error(e_before, tf, settle, ax),
+            peak_after=peak_error(e_after, tf, settle, ax),
+            rms_before=rms_error(e_before, tf, settle, ax),
+            rms_after=rms_error(e_after, tf, settle, ax),
+            errors_before=split_errors(e_before, tf, settle, ax),
+            errors_after=split_errors(e_after, tf, settle, ax),
+            errors_outside=({"before": split_errors(e_before * outside, tf, settle, ax),
+                             "after": split_errors(e_after * outside, tf, settle, ax)}
+                            if limited else None),
+            violations=violations, limited=limited, scale=float(scale),
+            margins=margins(params, state["sol"], state["cmd"], tf), limits=limits,
+            wall_s=time.perf_counter() - t_start,
+            settings={"knot_spacing": knot_spacing, "rate": rate, "mu": mu, "f_pass": f_pass,
+                      "f_stop": f_stop, "gain": gain, "rtol": rtol, "iterations": int(iterations),
+                      "robust": bool(robust), "t1": t1, "limit_pad": pad},
+            failure=failure, stopped=stopped, robust=robust_info,
+        )  # fmt: skip
+
+    if plain["failures"]:  # nothing to iterate from: the verb's exit 1
+        return result(0, d, plain, None, plain["failures"][0])
+    if plain["viol"]:
+        stop = (f"the plain command exceeds a limit also with the target limited: "
+                f"{plain['viol'][0].message()}")  # fmt: skip
+        return result(0, d, plain, stop)
 
     # the linear model and its regularised inverse
     f = frequencies(tk.size, tk[1] - tk[0])
     G = closed_loop_frf(params, table_command(tk, d, external), f)
     K = frf_inverse(G, f, tk.size, ax, mu=mu, f_pass=f_pass, f_stop=f_stop)
+    ref_aim_k = ref_k  # the aim on the knots (the Gauss-Newton residual)
 
     def frf_step(state):
-        # the mean error against the reference over the facilities (one without `robust`)
+        # the mean error against the aim over the facilities (one without `robust`)
         e = np.mean([_to_knots(err, tf, tk) for err in state["errors"]], axis=0)
         return gain * np.asarray(K(jnp.asarray(w_k * e)))
 
-    best = (cur["peak"], 0, d, cur) if not cur["viol"] else (np.inf, -1, d, cur)
+    def try_step(values, s):
+        """The candidate values + s; one over a limit is retried with s reduced in windows
+        about the times it exceeds (1/2, then 0 there), one that failed otherwise with half
+        the step.  (trial, step used or None, the rejected attempts)."""
+        attempts, times_acc, s_try, limited_step = [], np.zeros(0), s, False
+        for attempt in range(3):
+            trial = evaluate(values + s_try)
+            if not trial["viol"] and not trial["failures"]:
+                return trial, s_try, attempts, limited_step
+            attempts.append({"failures": [f.message() for f in trial["failures"]],
+                             "violations": [v.message() for v in trial["viol"]]})
+            if trial["hard"]:
+                s_try = 0.5 * s_try
+            else:
+                times_acc = np.concatenate([times_acc, trial["times"]])
+                share = 0.5 if attempt == 0 else 1.0
+                s_try = s * (1.0 - share * enforce_mask(tk, times_acc, pad))[:, None]
+                limited_step = True
+        return trial, None, attempts, limited_step
+
+    best = (cur["peak"], 0, d, cur)
     spline = SplineMap.build(tk) if method == "gauss-newton" else None
-    bumps = windows(tk, gn_windows or max(1, int(np.ceil(t1 / 2.0)))) if spline else None
-    prev_step, lam = None, 1e-3
+    bumps = windows_gn(tk, gn_windows or max(1, int(np.ceil(t1 / 2.0)))) if spline else None
+    prev_step, lam, stopped = None, 1e-3, None
     for k in range(1, int(iterations) + 1):
         if cur["peak"] <= tol:
             break
         corr = frf_step(cur)
         if method == "frf" or k == 1:
-            steps = [corr, 0.5 * corr, 0.25 * corr]
+            steps = [corr]
         else:
             D = directions(corr, ax, bumps, prev_step)
             y_k, dy = response_and_jacobian(params, spline, external, d, D, t1,
                                             (tk.size - 1) / t1, rtol, max_steps)  # fmt: skip
-            e_k = w_k * (ref - y_k)
+            e_k = w_k * (ref_aim_k - y_k)
             M = (w_k[None] * dy)[:, :, list(ax)].reshape(D.shape[0], -1).T
             steps = []
             for lam_try in (lam, lam * 10, lam * 100):
                 c = lm_coefficients(M, e_k[:, list(ax)].ravel(), lam_try)
                 steps.append(np.tensordot(c, D, axes=1))
-        accepted, step = False, None
+        accepted, step, attempts, limited_step = False, None, [], False
         for i, s in enumerate(steps):
-            trial = evaluate(d + s)
-            worse = method == "gauss-newton" and k > 1 and trial["rms"] >= cur["rms"]
-            if not trial["viol"] and not worse:
-                accepted, step = True, s
+            trial, used, tried, lim_i = try_step(d, s)
+            attempts += tried
+            limited_step = limited_step or lim_i
+            worse = (used is not None and method == "gauss-newton" and k > 1
+                     and not trial["rms"] < cur["rms"])  # fmt: skip
+            if used is not None and not worse:
+                accepted, step = True, used
                 if method == "gauss-newton" and k > 1:
                     lam = max(lam * 10**i / 3.0, 1e-8)
                 break
-            if trial["viol"] and not violations:
-                violations = list(trial["viol"])
         if accepted:
             d, cur, prev_step = d + step, trial, step
             if cur["peak"] < best[0]:
                 best = (cur["peak"], k, d, cur)
         rel = float(np.max(np.abs(step))) if accepted else 0.0
         history.append(_record(k, method, trial if not accepted else cur, tf, settle,
-                               accepted, rel, t_start))  # fmt: skip
+                               accepted, rel, limited_step, attempts, t_start))  # fmt: skip
         if progress is not None:
             progress(history[-1])
         if not accepted:
             lam *= 1000.0
-            if method == "frf" or trial["viol"]:
+            if trial["failures"]:
+                stopped = (f"iteration {k}: the candidate failed ({trial['failures'][0].message()})"
+                           ", also with a smaller step")  # fmt: skip
+            elif trial["viol"]:
+                stopped = (f"iteration {k}: the candidate exceeds a limit also with the step "
+                           f"reduced locally ({trial['viol'][0].message()})")  # fmt: skip
+                violations += [v for v in trial["viol"][:1]]
+            if method == "frf" or stopped:
                 break
-    peak_best, k_best, d_best, s_best = best
-    if k_best < 0:  # nothing feasible: report the plain command as it is
-        k_best, d_best, s_best = 0, d, plain
-    robust_info = None
-    if batch is not None:
-        robust_info = {
-            "keys": list(robust_keys), "rel": robust_rel,
-            "facilities": int(len(s_best["errors"]) - 1),
-            "peak_error_before": [peak_error(e, tf, settle, ax) for e in plain["errors"][1:]],
-            "peak_error_after": [peak_error(e, tf, settle, ax) for e in s_best["errors"][1:]],
-            "worst_before": plain["peak_batch"], "worst_after": s_best["peak_batch"],
-        }  # fmt: skip
-    e_before = r_f - plain["pose"]
-    e_after = r_f - s_best["pose"]
-    return DriveResult(
-        drive=s_best["cmd"], t_knots=tk, values=d_best, t=tf, target=r_f,
-        pose_before=plain["pose"], pose_after=s_best["pose"],
-        axes=tuple(POSE_NAMES[j] for j in ax), settle=float(settle), method=method,
-        history=history, best_iteration=int(k_best),
-        peak_before=peak_error(e_before, tf, settle, ax),
-        peak_after=peak_error(e_after, tf, settle, ax),
-        rms_before=rms_error(e_before, tf, settle, ax),
-        rms_after=rms_error(e_after, tf, settle, ax),
-        violations=violations, scale=float(scale),
-        margins=margins(params, s_best["sol"], s_best["cmd"], tf), limits=limits,
-        wall_s=time.perf_counter() - t_start,
-        settings={"knot_spacing": knot_spacing, "rate": rate, "mu": mu, "f_pass": f_pass,
-                  "f_stop": f_stop, "gain": gain, "rtol": rtol, "iterations": int(iterations),
-                  "robust": bool(robust), "t1": t1},
-        robust=robust_info,
-    )  # fmt: skip
+    _, k_best, d_best, s_best = best
+    return result(k_best, d_best, s_best, stopped)
 
 
-def _record(k, method, state, tf, settle, accepted, step, t_start) -> dict:
-    e = state["errors"][0]
+def _record(k, method, state, tf, settle, accepted, step, limited_step, attempts,
+            t_start) -> dict:
+    """One history entry; every error is against the original target (None after a failed
+    run); `status` is "ok" or the first failure's message."""
+    fails = state["failures"]
     out = {
         "iteration": k,
         "method": "plain" if k == 0 else ("frf" if method == "frf" or k == 1 else method),
-        "peak_error": state["peak_target"],
-        "rms_error": state["rms"],
-        "peak_by_axis": peak_by_axis(e, tf, settle),
+        "peak_error": _finite(state["peak_target"]),
+        "rms_error": _finite(state["rms_target"]),
+        **state["split"],
+        "peak_by_axis": peak_by_axis(state["errors"][0], tf, settle) if not fails else None,
         "accepted": bool(accepted),
+        "status": fails[0].message() if fails else "ok",
+        "failures": [f.to_dict() for f in fails],
         "step": step,
+        "step_limited": bool(limited_step),
+        "rejected_attempts": attempts,
         "violations": [v.message() for v in state["viol"]],
         "wall_s": time.perf_counter() - t_start,
     }
     if state["peak_batch"] is not None:
-        out["peak_error_batch"] = state["peak_batch"]
-    if state["peak_reference"] is not None:
-        out["peak_error_reference"] = state["peak_reference"]
+        out["peak_error_batch"] = _finite(state["peak_batch"])
     return out

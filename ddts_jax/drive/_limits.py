@@ -19,6 +19,7 @@ from .._commands import AbstractCommand
 from .._kinematics import leg_commands
 from .._errors import InputError
 from .._params import Params
+from .._status import Status
 
 #: limit names, in the order they are checked.
 LIMIT_NAMES = ("stroke", "leg velocity", "pressure deviation", "command acceleration")
@@ -52,7 +53,8 @@ class DriveLimits:
 @dataclasses.dataclass(frozen=True)
 class LimitViolation:
     """The worst excess of one limit: `limit` (one of `LIMIT_NAMES`), `leg` (1-6), `t` (s),
-    `value` and `bound` (SI units), `where` ("target", "drive" or "response")."""
+    `value` and `bound` (SI units), `where` ("target", "drive" or "response"), `facility`
+    (the perturbed facility's index under `robust`, else None)."""
 
     limit: str
     leg: int
@@ -60,6 +62,7 @@ class LimitViolation:
     value: float
     bound: float
     where: str = "response"
+    facility: int | None = None
 
     def message(self) -> str:
         unit = {"stroke": "m", "leg velocity": "m/s", "pressure deviation": "MPa",
@@ -72,7 +75,9 @@ class LimitViolation:
             bound = f"stroke {self.bound:.4g} m"
         else:
             bound = f"limit {self.bound * scale:.4g} {unit}"
-        return (f"{self.limit} limit exceeded by the {self.where}: leg {self.leg} {what} "
+        where = self.where if self.facility is None else \
+            f"{self.where} on perturbed facility {self.facility}"
+        return (f"{self.limit} limit exceeded by the {where}: leg {self.leg} {what} "
                 f"{self.value * scale:.4g} {unit} at t = {self.t:.4g} s ({bound})")
 
     def to_dict(self) -> dict:
@@ -98,72 +103,143 @@ def command_legs(params: Params, command: AbstractCommand, t: np.ndarray):
     return tuple(np.asarray(a) for a in _leg_kinematics(params, pose, rate, acc))
 
 
+def _excess_arrays(l, ldot, lddot, dp, lo, hi, limits):
+    """name -> (excess (n, 6), value (n, 6), bound (n, 6)) of each limit given (None skips)."""
+    out = {}
+    if l is not None:
+        below = lo - l
+        bound = np.where(below > l - hi, lo, hi)
+        excess = np.maximum(below, l - hi)
+        out["stroke"] = (np.where(np.isfinite(excess), excess, -np.inf), l, bound)
+    if ldot is not None:
+        v = np.abs(ldot)
+        out["leg velocity"] = (v - limits.leg_velocity, v, np.full_like(v, limits.leg_velocity))
+    if dp is not None:
+        dev = np.abs(dp - dp[:1]) if dp.size else dp
+        out["pressure deviation"] = (dev - limits.pressure_deviation, dev,
+                                     np.full_like(dev, limits.pressure_deviation))
+    if lddot is not None:
+        a = np.abs(lddot)
+        out["command acceleration"] = (a - limits.command_acceleration, a,
+                                       np.full_like(a, limits.command_acceleration))
+    return out
+
+
+def _violations(arrays: dict, t: np.ndarray, where: str, facility=None) -> list[LimitViolation]:
+    out = []
+    for name in LIMIT_NAMES:
+        if name not in arrays:
+            continue
+        excess, value, bound = arrays[name]
+        hit = _worst(np.where(np.isfinite(excess), excess, -np.inf), t)
+        if hit:
+            i, j = hit
+            out.append(LimitViolation(name, j + 1, float(t[i]), float(value[i, j]),
+                                      float(bound[i, j]), where, facility))  # fmt: skip
+    return out
+
+
+def _exceeded(arrays: dict) -> np.ndarray:
+    """(n,) True where any limit of `arrays` is exceeded on any leg."""
+    masks = [np.any(e > 0, axis=1) for e, _, _ in arrays.values()]
+    return np.any(masks, axis=0) if masks else np.zeros(0, dtype=bool)
+
+
+def _bounds(params: Params, limits: DriveLimits) -> tuple[float, float]:
+    lo = float(params.actuator.l_0) + limits.stroke_margin
+    hi = float(params.actuator.l_0 + params.actuator.l_pm) - limits.stroke_margin
+    return lo, hi
+
+
+def kinematic_limits(params: Params, command: AbstractCommand, t: np.ndarray,
+                     limits: DriveLimits, where: str) -> tuple[list[LimitViolation], np.ndarray]:
+    """(the worst excess of each limit, the times (of `t`) at which any is exceeded) of the
+    stroke, leg velocity and commanded acceleration of a pose history followed exactly."""
+    l_c, ldot_c, lddot_c = command_legs(params, command, t)
+    arrays = _excess_arrays(l_c, ldot_c, lddot_c, None, *_bounds(params, limits), limits)
+    return _violations(arrays, t, where), np.asarray(t)[_exceeded(arrays)]
+
+
 def check_kinematics(params: Params, command: AbstractCommand, t: np.ndarray,
                      limits: DriveLimits, where: str) -> list[LimitViolation]:
     """Stroke, leg velocity and commanded acceleration of a pose history followed exactly
     (the target, or a drive as a command)."""
-    l_c, ldot_c, lddot_c = command_legs(params, command, t)
-    out = []
-    lo = float(params.actuator.l_0) + limits.stroke_margin
-    hi = float(params.actuator.l_0 + params.actuator.l_pm) - limits.stroke_margin
-    out += _stroke(l_c, t, lo, hi, where)
-    hit = _worst(np.abs(ldot_c) - limits.leg_velocity, t)
-    if hit:
-        i, j = hit
-        out.append(LimitViolation("leg velocity", j + 1, float(t[i]), float(abs(ldot_c[i, j])),
-                                  limits.leg_velocity, where))  # fmt: skip
-    hit = _worst(np.abs(lddot_c) - limits.command_acceleration, t)
-    if hit:
-        i, j = hit
-        out.append(LimitViolation("command acceleration", j + 1, float(t[i]),
-                                  float(abs(lddot_c[i, j])), limits.command_acceleration,
-                                  where))  # fmt: skip
-    return out
+    return kinematic_limits(params, command, t, limits, where)[0]
 
 
-def _stroke(l: np.ndarray, t: np.ndarray, lo: float, hi: float, where: str):
-    excess = np.maximum(lo - l, l - hi)
-    hit = _worst(np.where(np.isfinite(excess), excess, -np.inf), t)
-    if not hit:
-        return []
-    i, j = hit
-    return [LimitViolation("stroke", j + 1, float(t[i]), float(l[i, j]),
-                           lo if l[i, j] < lo else hi, where)]  # fmt: skip
-
-
-def check_response(params: Params, solution, limits: DriveLimits) -> list[LimitViolation]:
-    """Stroke, leg velocity and pressure deviation of a simulated `Solution`.  A run that a
-    leg left its stroke (status 3) is reported at its failure time."""
+def response_limits(params: Params, solution, limits: DriveLimits,
+                    facility: int | None = None) -> tuple[list[LimitViolation], np.ndarray]:
+    """(the worst excess of each limit, the times at which any is exceeded) of the stroke,
+    leg velocity and pressure deviation of a simulated response, over its valid samples.
+    A run that a leg left its stroke (`Status.STROKE`) adds that leg at its failure time.
+    The other failures are not limits: `solution_failure` reports them."""
     t = np.asarray(solution.t)
     ok = np.asarray(solution.valid)
+    lo, hi = _bounds(params, limits)
+    arrays = _excess_arrays(np.asarray(solution.l_p)[ok], np.asarray(solution.ldot_p)[ok], None,
+                            np.asarray(solution.dp)[ok], lo, hi, limits)  # fmt: skip
+    out = _violations(arrays, t[ok], "response", facility)
+    times = t[ok][_exceeded(arrays)] if np.any(ok) else np.zeros(0)
+    if Status(int(solution.status)) == Status.STROKE:
+        t_end = float(solution.t_end)
+        leg, bound = stroke_leg(params, solution, lo, hi)
+        out = [v for v in out if v.limit != "stroke"]
+        out.insert(0, LimitViolation("stroke", leg, t_end, bound, bound, "response", facility))
+        times = np.append(times, t_end)
+    return out, times
+
+
+def check_response(params: Params, solution, limits: DriveLimits,
+                   facility: int | None = None) -> list[LimitViolation]:
+    """Stroke, leg velocity and pressure deviation of a simulated `Solution` (see
+    `response_limits`)."""
+    return response_limits(params, solution, limits, facility)[0]
+
+
+def stroke_leg(params: Params, solution, lo: float | None = None,
+               hi: float | None = None) -> tuple[int, float]:
+    """(leg 1-6, stroke end) of a run that left its stroke: the leg nearest an end at the last
+    valid sample (leg 1 when there is none)."""
+    if lo is None:
+        lo = float(params.actuator.l_0)
+        hi = lo + float(params.actuator.l_pm)
+    ok = np.asarray(solution.valid)
     l_p = np.asarray(solution.l_p)[ok]
-    out = []
-    lo = float(params.actuator.l_0) + limits.stroke_margin
-    hi = float(params.actuator.l_0 + params.actuator.l_pm) - limits.stroke_margin
-    if int(solution.status) == 3 and not np.any(ok):
-        out.append(LimitViolation("stroke", 1, float(solution.t_end), float("nan"), lo))
-    elif int(solution.status) == 3:
-        # the leg nearest an end at the last valid sample left the stroke
-        last = l_p[-1]
-        j = int(np.argmin(np.minimum(last - lo, hi - last)))
-        bound = lo if last[j] - lo < hi - last[j] else hi
-        out.append(LimitViolation("stroke", j + 1, float(solution.t_end), float(bound), bound))
-    else:
-        out += _stroke(l_p, t[ok], lo, hi, "response")
-    ldot = np.abs(np.asarray(solution.ldot_p)[ok])
-    hit = _worst(ldot - limits.leg_velocity, t[ok])
-    if hit:
-        i, j = hit
-        out.append(LimitViolation("leg velocity", j + 1, float(t[ok][i]), float(ldot[i, j]),
-                                  limits.leg_velocity))  # fmt: skip
-    dp = np.asarray(solution.dp)[ok]
-    dev = np.abs(dp - dp[:1]) if dp.size else dp
-    hit = _worst(dev - limits.pressure_deviation, t[ok])
-    if hit:
-        i, j = hit
-        out.append(LimitViolation("pressure deviation", j + 1, float(t[ok][i]),
-                                  float(dev[i, j]), limits.pressure_deviation))  # fmt: skip
-    return out
+    if not l_p.size:
+        return 1, lo
+    last = l_p[-1]
+    j = int(np.argmin(np.minimum(last - lo, hi - last)))
+    return j + 1, float(lo if last[j] - lo < hi - last[j] else hi)
+
+
+@dataclasses.dataclass(frozen=True)
+class Failure:
+    """A simulation of a drive that did not complete: `status` (a `Status`), `t` (the
+    failure time, s), `leg` (1-6, for a stroke failure; else None), `facility` (the index of
+    the perturbed facility under `robust`; None for the facility itself)."""
+
+    status: Status
+    t: float
+    leg: int | None = None
+    facility: int | None = None
+
+    def message(self) -> str:
+        where = "" if self.facility is None else f" on perturbed facility {self.facility}"
+        leg = "" if self.leg is None else f", leg {self.leg}"
+        return f"{self.status.message}{where} at t = {self.t:.4g} s{leg}"
+
+    def to_dict(self) -> dict:
+        return {"status": self.status.message, "code": int(self.status), "t": self.t,
+                "leg": self.leg, "facility": self.facility, "message": self.message()}
+
+
+def solution_failure(params: Params, solution, facility: int | None = None) -> Failure | None:
+    """The `Failure` of a simulated `Solution` (None when its status is OK)."""
+    code = Status(int(solution.status))
+    if code == Status.OK:
+        return None
+    leg = stroke_leg(params, solution)[0] if code == Status.STROKE else None
+    return Failure(code, float(solution.t_end), leg, facility)
 
 
 def margins(params: Params, solution, command: AbstractCommand, t_cmd: np.ndarray) -> dict:
