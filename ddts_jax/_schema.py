@@ -476,7 +476,8 @@ def read_pose_table(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     need = ("t", *POSE_NAMES)
     for name in need:
         if name not in header:
-            raise ParameterError(source, name, None, f"missing column{did_you_mean(name, header)}")
+            unknown = [h for h in header if h not in need]  # suggest only absent names
+            raise ParameterError(source, name, None, f"missing column{did_you_mean(name, unknown)}")
     if rows.shape[1] != len(header):
         what = f"rows have {rows.shape[1]} values, header has {len(header)}"
         raise ParameterError(source, None, None, what)

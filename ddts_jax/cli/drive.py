@@ -47,15 +47,32 @@ on the nonlinear model and corrects it:
   gauss-newton  Levenberg-Marquardt on the nonlinear model, Jacobian by batched
                 forward-mode autodiff in a subspace of FRF directions (per axis and 2 s
                 window), started from the FRF method's first iterate; slower
-The error is the table pose minus the target over t >= --settle (the table starts at rest:
+The error is the target minus the table pose over t >= --settle (the table starts at rest:
 a target already moving at t = 0 cannot be followed at first), on the iterated --axes,
-sampled at --rate; the peak is over time and axes, in m and rad.  The best iterate is kept.
+sampled at --rate, always against the original target (also where the target was limited);
+translations are reported in mm and rotations in mrad, apart.  The best iterate is kept.
 
-Limits, checked on every candidate (a candidate over a limit is retried with half the step,
-twice, then the iteration stops): the stroke [l_0 + margin, l_0 + l_pm - margin], |ldot_p|,
-|dp - dp(0)| and the commanded leg acceleration |lddot_c|.  A target that itself exceeds a
-limit is scaled about its pose at t = 0 until it fits; the best feasible drive is written
-and the limit, leg and time are printed (exit 1).
+Status: every simulation (the plain command, each candidate, each --robust facility) is read
+through its status.  A candidate that fails (solver failure, max_steps reached, non-finite
+state, ...) is rejected, named in the report's history with its status and time, retried
+with half and a quarter of the step, then the iteration stops.  A plain command that fails
+ends the verb: exit 1 naming status, time and leg (for a stroke failure); no drive written.
+
+Limits (--stroke-margin, --max-...): the stroke [l_0 + margin, l_0 + l_pm - margin], |ldot_p|,
+|dp - dp(0)| and the commanded leg acceleration |lddot_c|.  Guaranteed: the written drive
+respects each of them, followed exactly (stroke, |ldot_c|, |lddot_c| of the drive) and as
+simulated (stroke, |ldot_p|, |dp - dp(0)|, on every facility with --robust), sampled at
+--rate; the one exception, a plain command that exceeds a limit even with the target limited,
+is exit 1 with that limit named.  Enforcement is local in time:
+  target     where the target exceeds a limit, its motion in a window about those times
+             (tapered over 0.05 s each side) is scaled about the window's chord until it
+             fits; outside the windows the target is unchanged.  The iteration aims at this
+             limited target; the windows (limit, leg, time, share kept) are printed, in the
+             report (target_limited) and shaded in the plot
+  candidate  one that exceeds a limit is retried with its step halved, then zeroed, in
+             windows about where it exceeds (both methods), then the iteration stops
+Not guaranteed: that the limited target is the closest feasible motion (the share kept is
+found in steps of 15 %), or that the error inside a limited window is small.
 
 --robust optimises over the 8 facilities with beta_e, K_c and F_f each 5 % low or high
 (one vmapped batch; the update uses their mean error; frf only).  The report then gives
@@ -67,9 +84,11 @@ plot (--plot FILE.png, .pdf or .svg): target and table pose, error before and af
 error per iteration, and the correction.
 
 exit status:
-  0  success
-  1  a limit stopped the iteration (one line: limit, leg, time); the best feasible drive,
-     report and plot are still written
+  0  success: the plain command ran, the target was not limited at t >= --settle, and no
+     limit or failure stopped the iteration
+  1  the plain command failed (status, time, leg; no drive written), or the target was
+     limited where the error counts, or a limit or a failed candidate stopped the iteration
+     (one line: what was returned and why); drive, report and plot are still written
   2  bad input (arguments, target, parameter file, output paths); nothing written
 """
 
