@@ -97,14 +97,15 @@ def test_failed_candidate_is_rejected_and_named(monkeypatch, params, method):
 
 
 def _velocity_pulse(t1=1.2, dt=0.005):
-    """A heave move of 0.19 m whose speed (a sin^2 bump, 0.75 m/s peak, 0.5 s long) needs
-    more than 0.5 m/s of the legs for about 0.2 s, on a slow 10 mm sway: no other limit."""
+    """An x_I excursion of 0.13 m and back in 0.6 s (a sin^2 bump: 0.68 m/s peak speed,
+    about 7 m/s^2) whose legs exceed 0.5 m/s for about 0.2 s in all, on a slow 10 mm sway of
+    y_I: no other limit is exceeded."""
     t = np.arange(0.0, t1 + 0.5 * dt, dt)
     p = np.zeros((t.size, 6))
     p[:, 0] = -2.69
     p[:, 1] = 0.005 * (1 - np.cos(2 * np.pi * t / 0.6))
-    u = np.clip((t - 0.3) / 0.5, 0.0, 1.0)
-    p[:, 0] += 0.75 * 0.5 * (u - np.sin(2 * np.pi * u) / (2 * np.pi))  # integral of sin^2
+    u = np.clip((t - 0.3) / 0.6, 0.0, 1.0)
+    p[:, 0] += 0.13 * np.sin(np.pi * u) ** 2
     return ddts_jax.TableCommand.from_samples(t, p)
 
 
@@ -117,7 +118,7 @@ def test_velocity_pulse_is_limited_locally(params):
     tf = np.linspace(0.0, 1.2, 1201)
     viol, times = drive.kinematic_limits(params, target, tf, drive.DriveLimits(), "target")
     assert [v.limit for v in viol] == ["leg velocity"]
-    assert 0.1 < times.max() - times.min() <= 0.25
+    assert 0.1 < times.size * (tf[1] - tf[0]) <= 0.3  # s over the limit, in all
     res = drive.iterate(params, target, iterations=1)
     assert drive.check_kinematics(params, res.drive, tf, drive.DriveLimits(), "drive") == []
     sol = ddts_jax.simulate(params, res.drive, 1.2, rate=1000.0, throw=False)
@@ -125,15 +126,17 @@ def test_velocity_pulse_is_limited_locally(params):
     assert drive.check_response(params, sol, drive.DriveLimits()) == []
     assert len(res.limited) == 1 and res.limited[0]["limit"] == "leg velocity"
     w = res.limited[0]
-    assert times.min() - 0.1 <= w["t_start"] and w["t_stop"] <= times.max() + 0.1
+    assert times.min() - 0.25 <= w["t_start"] and w["t_stop"] <= times.max() + 0.25
     assert "leg velocity limit exceeded by the target" in res.message()
     assert not res.ok  # limited where the error counts: the verb's exit 1
-    # outside the window the drive is the target's motion (plus the small correction)
-    d = sample_command(res.drive, tf)
-    r = sample_command(target, tf)
+    # outside the window the iteration aims at the target itself (not a scaled copy), and
+    # the table's error there falls
     out = (tf < w["t_start"]) | (tf > w["t_stop"])
-    motion = np.max(np.abs(r[out] - r[0]), axis=0)
-    assert np.all(np.abs(d[out] - r[out])[:, :2] <= 0.03 * motion[:2] + 1e-4)
+    assert np.max(np.abs(res.reference[out] - res.target[out])) < 1e-6  # the spline: 37 nm
+    inside = ~out
+    assert np.max(np.abs(res.reference[inside] - res.target[inside])) > 1e-3
+    o = res.errors_outside
+    assert o["after"]["peak_translation_m"] < o["before"]["peak_translation_m"]
     # one reference for the history and the result: the original target
     assert res.history[0]["peak_error"] == pytest.approx(res.peak_before, rel=1e-12)
     best = res.history[res.best_iteration]

@@ -11,6 +11,8 @@ Two uses, both local in time (the motion outside a window is not changed):
   that exceed and a cos^2 taper to 0 over `pad` on either side (w, w' and so the pose,
   rate and acceleration stay continuous).  `keep` is lowered (x `factor` per round) until
   nothing is exceeded; a window whose chord itself exceeds is widened.
+  Runs of exceeding times less than 4 pads apart share a window; a window's taper is at
+  least half its exceeding span.
 * **The update.**  A candidate drive d + s that exceeds a limit is retried with the step
   reduced in such windows only: s (1 - share w(t)), share 1/2 then 1.
 """
@@ -99,13 +101,14 @@ def deepen(windows: list[Window], times: np.ndarray, violations: list, pad: floa
     """Lower `keep` of the windows that hold any of `times` (widening one whose keep is
     already near 0), and open a window for runs of `times` outside every window."""
     hit, opened = set(), set()
-    for a, b in groups(times, pad):
+    for a, b in groups(times, 4.0 * pad):
         owners = [i for i, w in enumerate(windows)
                   if w.extent(t_end)[0] <= b and a <= w.extent(t_end)[1]]  # fmt: skip
         if not owners:
             v = next((v for v in violations if a - pad <= v.t <= b + pad),
                      violations[0] if violations else None)  # fmt: skip
-            windows.append(Window(a, b, pad, factor, v))
+            # the taper at least half the exceeding span: its slope adds little rate
+            windows.append(Window(a, b, max(pad, 0.5 * (b - a)), factor, v))
             opened.add(len(windows) - 1)
             continue
         for i in owners:
@@ -114,7 +117,8 @@ def deepen(windows: list[Window], times: np.ndarray, violations: list, pad: floa
             hit.add(i)
     for i in hit - opened:
         w = windows[i]
-        if w.keep < 0.02:
+        if w.keep < 0.1:  # even the chord nearly exceeds: a wider window, searched again
             w.pad *= 2.0
+            w.keep = factor
         else:
             w.keep *= factor

@@ -172,7 +172,7 @@ class DriveResult:
         else:
             what = f"drive returned: iteration {self.best_iteration}"
         parts = [f"{what}; {errs}"]
-        if self.errors_outside is not None:
+        if self.errors_outside is not None and self.limited_counted:
             o = self.errors_outside
             parts.append(f"outside the limited windows: {format_errors(o['before'])} -> "
                          f"{format_errors(o['after'])}")  # fmt: skip
