@@ -25,7 +25,6 @@ from ._iterate import (
     iterate as iterate,
     peak_error as peak_error,
 )
-from ._result import split_errors as split_errors
 from ._limits import (
     LIMIT_NAMES as LIMIT_NAMES,
     DriveLimits as DriveLimits,
@@ -37,6 +36,7 @@ from ._limits import (
     response_limits as response_limits,
     solution_failure as solution_failure,
 )
+from ._result import split_errors as split_errors
 from ._robust import (
     ROBUST_KEYS as ROBUST_KEYS,
     ROBUST_REL as ROBUST_REL,

@@ -16,8 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._commands import AbstractCommand
-from .._kinematics import leg_commands
 from .._errors import InputError
+from .._kinematics import leg_commands
 from .._params import Params
 from .._status import Status
 

@@ -52,7 +52,8 @@ def plot_drive(result, *, title: str | None = None) -> Figure:
     ax.set_xlabel("time [s]")
     ax.set_ylabel(f"{name} [{_UNIT[name]}]")
     ax.set_title(f"target and table pose, {name}")
-    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.14), ncol=2, frameon=False, fontsize="small")
+    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.14), ncol=2, frameon=False,
+              fontsize="small")
 
     ax = axs[0, 1]
     runs = [(result.pose_before, "C3", "plain command")]
@@ -72,7 +73,8 @@ def plot_drive(result, *, title: str | None = None) -> Figure:
     ax.set_xlabel("time [s]")
     ax.set_ylabel("largest |target - table| [mm] / [mrad]")
     ax.set_title(head)
-    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.14), ncol=2, frameon=False, fontsize="small")
+    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.14), ncol=2, frameon=False,
+              fontsize="small")
 
     ax = axs[1, 0]
     k = [h["iteration"] for h in result.history]
@@ -96,7 +98,8 @@ def plot_drive(result, *, title: str | None = None) -> Figure:
     ax.set_title(f"error per iteration ({result.method})")
     ax.set_xticks(k)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.14), ncol=2, frameon=False, fontsize="small")
+    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.14), ncol=2, frameon=False,
+              fontsize="small")
 
     ax = axs[1, 1]
     from ._grid import sample_command
@@ -109,7 +112,8 @@ def plot_drive(result, *, title: str | None = None) -> Figure:
     ax.set_xlabel("time [s]")
     ax.set_ylabel("drive - target [mm] / [mrad]")
     ax.set_title("correction of the command")
-    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.14), ncol=2, frameon=False, fontsize="small")
+    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.14), ncol=2, frameon=False,
+              fontsize="small")
     if title is None:
         if result.failure is not None:
             title = f"Drive iteration FAILED: plain command: {result.failure.message()}"

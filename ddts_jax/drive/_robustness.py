@@ -12,7 +12,8 @@ from .._params import Params
 from .._simulate import sample_times, simulate
 from ._grid import sample_command, table_command
 from ._iterate import _axes_indices, peak_error
-from ._robust import ROBUST_KEYS, ROBUST_REL, batch_response, perturbed_facilities
+from ._limits import solution_failure
+from ._robust import ROBUST_KEYS, ROBUST_REL, batch_solutions, perturbed_facilities
 
 
 def robustness(
@@ -35,7 +36,9 @@ def robustness(
     on each key), `peak_error_plain`, `peak_error_drive`, `improvement` (per facility),
     `nominal` (the same three for `params`), `min_improvement`, `kept` (per facility,
     log(improvement) / log(nominal improvement): the fraction of the improvement, in
-    decades, that survives) and `min_kept`.
+    decades, that survives), `min_kept`, and the status of every run (`status_plain`,
+    `status_drive` per facility, `status_nominal`: "ok" or the failure with its time; a
+    failed run's peak error is infinite).
     """
     ax = _axes_indices(axes)
     tk = np.asarray(drive.knots)
@@ -45,12 +48,16 @@ def robustness(
     plain = table_command(tk, sample_command(target, tk), target.external)
     batch, factors = perturbed_facilities(params, keys, rel)
     out = {"keys": list(keys), "rel": float(rel), "factors": factors.tolist()}
-    peaks = {}
+    peaks, status = {}, {}
     for name, cmd in (("plain", plain), ("drive", drive)):
-        pose, status, _ = batch_response(batch, cmd, t1, rate, rtol)
-        peaks[name] = [peak_error(r_f - p, tf, settle, ax) for p in pose]
+        sols = batch_solutions(batch, cmd, t1, rate, rtol)
+        peaks[name] = [peak_error(r_f - s.pose, tf, settle, ax) for s in sols]
+        fails = [solution_failure(params, s, facility=i) for i, s in enumerate(sols)]
+        status[name] = [f.message() if f is not None else "ok" for f in fails]
         nom = simulate(params, cmd, t1, rate=rate, rtol=rtol, throw=False)
         peaks[f"nominal_{name}"] = peak_error(r_f - np.asarray(nom.pose), tf, settle, ax)
+        f = solution_failure(params, nom)
+        status[f"nominal_{name}"] = f.message() if f is not None else "ok"
     imp = [a / b for a, b in zip(peaks["plain"], peaks["drive"], strict=True)]
     nominal_imp = peaks["nominal_plain"] / peaks["nominal_drive"]
     kept = [float(np.log(i) / np.log(nominal_imp)) for i in imp]
@@ -64,5 +71,8 @@ def robustness(
         "min_improvement": float(min(imp)),
         "kept": kept,
         "min_kept": float(min(kept)),
+        "status_plain": status["plain"],
+        "status_drive": status["drive"],
+        "status_nominal": {"plain": status["nominal_plain"], "drive": status["nominal_drive"]},
     }  # fmt: skip
     return out
