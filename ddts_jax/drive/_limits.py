@@ -5,6 +5,10 @@ Four limits, each per leg: the stroke [l_0, l_0 + l_pm] (less a margin), the leg
 (the load the table sits on), and the commanded leg acceleration |lddot_c| (eqs 17-21 of the
 drive's pose, rate and acceleration: what the servo is asked to do).  The seed gives none of
 these numbers; the defaults are engineering assumptions stated in `DriveLimits`.
+
+`kinematic_limits` / `response_limits` give the worst excess of each limit and every time at
+which one is exceeded (for the local enforcement, `_enforce.py`); `solution_failure` reads a
+run's `Status` (any failure, with its time, and the leg of a stroke failure) as a `Failure`.
 """
 
 from __future__ import annotations
