@@ -65,14 +65,15 @@ simulated (stroke, |ldot_p|, |dp - dp(0)|, on every facility with --robust), sam
 --rate; the one exception, a plain command that exceeds a limit even with the target limited,
 is exit 1 with that limit named.  Enforcement is local in time:
   target     where the target exceeds a limit, its motion in a window about those times
-             (tapered over 0.05 s each side) is scaled about the window's chord until it
+             (tapered over 0.05 s, or half the span exceeded, each side) is scaled about the window's chord until it
              fits; outside the windows the target is unchanged.  The iteration aims at this
              limited target; the windows (limit, leg, time, share kept) are printed, in the
              report (target_limited) and shaded in the plot
   candidate  one that exceeds a limit is retried with its step halved, then zeroed, in
              windows about where it exceeds (both methods), then the iteration stops
-Not guaranteed: that the limited target is the closest feasible motion (the share kept is
-found in steps of 15 %), or that the error inside a limited window is small.
+Not guaranteed: that the limited target is the closest feasible motion (only the share kept
+per window is searched: to 0.3 % for a limit of the target followed exactly, in 30 % steps for
+one of its simulated response), or that the error inside a limited window is small.
 
 --robust optimises over the 8 facilities with beta_e, K_c and F_f each 5 % low or high
 (one vmapped batch; the update uses their mean error; frf only).  The report then gives

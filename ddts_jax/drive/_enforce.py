@@ -10,9 +10,10 @@ Two uses, both local in time (the motion outside a window is not changed):
   at its start for a window that reaches t1) and w a flat-top profile, 1 on the times
   that exceed and a cos^2 taper to 0 over `pad` on either side (w, w' and so the pose,
   rate and acceleration stay continuous).  `keep` is lowered (x `factor` per round) until
-  nothing is exceeded; a window whose chord itself exceeds is widened.
-  Runs of exceeding times less than 4 pads apart share a window; a window's taper is at
-  least half its exceeding span.
+  nothing is exceeded (`iterate` then refines it by bisection for the kinematic limits); a
+  window that still exceeds with keep < 0.1 is widened (its pad doubled) and searched
+  again.  Runs of exceeding times less than 4 pads apart share a window; a window's taper
+  is at least half its exceeding span.
 * **The update.**  A candidate drive d + s that exceeds a limit is retried with the step
   reduced in such windows only: s (1 - share w(t)), share 1/2 then 1.
 """

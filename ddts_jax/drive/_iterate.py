@@ -255,7 +255,16 @@ def iterate(
         deepen(windows, times, now, pad, 0.85, t1)
         ref_k = limit_motion(r_k, tk, iterated, windows)
         now, times = kin_check(ref_k)
-    if times.size:  # local limiting did not fit: scale the whole target (the fallback)
+    if not times.size:  # refine each window's share kept: the largest that fits, to 0.3 %
+        for w in windows:
+            lo_k, hi_k = w.keep, min(1.0, w.keep / 0.85)
+            for _ in range(6):
+                w.keep = 0.5 * (lo_k + hi_k)
+                fits = not kin_check(limit_motion(r_k, tk, iterated, windows))[1].size
+                lo_k, hi_k = (w.keep, hi_k) if fits else (lo_k, w.keep)
+            w.keep = lo_k
+        ref_k = limit_motion(r_k, tk, iterated, windows)
+    else:  # local limiting did not fit: scale the whole target (the fallback)
         windows = []
         scale = _fit_kinematics(params, tk, tf, r_k, external, limits)[0]
         ref_k = np.where(iterated, _scaled(r_k[0], r_k, scale), r_k)
