@@ -42,8 +42,8 @@ def plot_drive(result, *, title: str | None = None) -> Figure:
     ax = axs[0, 0]
     ax.plot(t, 1e3 * target[:, main], color="k", lw=2.2, label="target")
     if result.limited or result.scale < 1:
-        ax.plot(t, 1e3 * result.reference[:, main], color="C1", lw=1.4, ls=":",
-                label="target as limited (aimed at)")  # fmt: skip
+        ax.plot(t, 1e3 * result.reference[:, main], color="C1", lw=1.8, ls=(0, (2, 1)),
+                zorder=5, label="target as limited (aimed at)")  # fmt: skip
     ax.plot(t, 1e3 * result.pose_before[:, main], color="C3", lw=1.0, ls="--",
             label="table, plain command")  # fmt: skip
     if result.failure is None:
