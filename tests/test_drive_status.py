@@ -38,6 +38,7 @@ def test_unstable_facility_exits_1_with_the_reason(tmp_path, command, capsys):
     assert "K_g = 3.0" in text
     (tmp_path / "kg3.toml").write_text(text)
     _write_target(tmp_path / "target.csv", command, 0.5)
+    (tmp_path / "d.csv").write_text("an earlier run's drive")  # removed, not left beside
     rc = main(["drive", "--target", str(tmp_path / "target.csv"), "--params",
                str(tmp_path / "kg3.toml"), "--out", str(tmp_path / "d.csv"),
                "--iterations", "2", "--settle", "0.2"])  # fmt: skip

@@ -227,6 +227,11 @@ def run(args: argparse.Namespace) -> int:
 
         outputs.append((args.plot, figure_writer(plot_drive(res))))
     write_outputs(outputs)
+    if res.failure is not None:  # no drive: an earlier run's must not pass for this one's
+        for path in (args.out, args.out.with_suffix(".toml")):
+            if path.exists():
+                path.unlink()
+                fail(f"removed {path} (an earlier run's drive): no drive was computed")
     if not res.ok:
         fail(res.message())
         return EXIT_FAILED
