@@ -177,13 +177,16 @@ class FixedStepResult(eqx.Module):
     `t` (T,): the saved times (every `save_every` steps, t0 included); `state`: the `State`
     at those times (B, T, ...), or None when `save_state=False`; `l_p`, `l_c`, `pose`,
     `cmd_pose`, `dp` (B, T, 6) where asked for (`channels`); `metrics` a dict of (B,) running
-    sweep metrics (`metrics=True`, see `running_metrics`); `y_end` the final `State`; `status`
-    0 ok / 2 non-finite / 3 stroke; `t_end` the last good time; `n_steps` the steps taken."""
+    sweep metrics (`metrics=True`, see `running_metrics`); `error` a dict of (B,) error
+    estimates from Tsit5's embedded pair (`ERROR_NAMES`; with `metric_times` / `save_times`,
+    otherwise empty); `y_end` the final `State`; `status` 0 ok / 2 non-finite / 3 stroke;
+    `t_end` the last good time; `n_steps` the steps taken."""
 
     t: jax.Array
     channels: dict
     state: State | None
     metrics: dict
+    error: dict
     y_end: State
     status: jax.Array
     t_end: jax.Array
@@ -440,11 +443,15 @@ def fixed_step_batch(
                 ks = jax.lax.fori_loop(0, S, stage, jnp.zeros((S,) + Y.shape, Y.dtype))
                 return Y + h * jnp.tensordot(b_, ks, axes=1)
 
+    def legs_from_state(ys):
+        return jax.vmap(lambda p, y: jnp.sqrt(jnp.sum(
+            leg_vectors(p.geometry, y.r_I, rotation_matrix(y.euler))**2, -1)))(params, ys)  # fmt: skip
+
+    def legs_of(Y):  # (B, 90) scaled -> (B, 6) leg lengths, m
+        return legs_from_state(State.from_flat(Y * scale))
+
     def margin_of(ys, out):
-        l_p = out["l_p"] if out is not None else jax.vmap(
-            lambda p, y: jnp.sqrt(jnp.sum(leg_vectors(p.geometry, y.r_I,
-                                                      rotation_matrix(y.euler))**2, -1))
-        )(params, ys)  # fmt: skip
+        l_p = out["l_p"] if out is not None else legs_from_state(ys)
         return jax.vmap(_stroke_margin_from)(params, l_p)
 
     if metric_times is not None or save_times is not None:
@@ -459,8 +466,8 @@ def fixed_step_batch(
         if save_state:
             raise ValueError("save_state is not available with save_times")
         return _dense_solve(
-            f=f, member_out=member_out, margin_of=margin_of, params=params, Y0=Y0, scale=scale,
-            t0=float(t0), h=h, n=n, B=B, settle=settle, channels=tuple(channels),
+            f=f, member_out=member_out, margin_of=margin_of, legs_of=legs_of, params=params,
+            Y0=Y0, scale=scale, t0=float(t0), h=h, n=n, B=B, settle=settle, channels=tuple(channels),
             metric_times=metric_times, save_times=save_times,
             checkpoint_steps=checkpoint_steps,
         )  # fmt: skip
@@ -537,6 +544,7 @@ def fixed_step_batch(
         channels=chans,
         state=state,
         metrics=_metrics_finish(acc) if metrics else {},
+        error={},
         y_end=State.from_flat(Y * scale),
         status=status,
         t_end=t_end,
@@ -601,8 +609,52 @@ def _points(times, t0: float, h: float, n: int) -> _Points:
     return _Points(start, th[:, :m], tau[:, :m], mask[:, :m], k * m + pos)
 
 
-def _dense_solve(*, f, member_out, margin_of, params, Y0, scale, t0, h, n, B, settle, channels,
-                 metric_times, save_times, checkpoint_steps) -> FixedStepResult:  # fmt: skip
+#: the error estimates of `fixed_step_batch` with dense output (`FixedStepResult.error`),
+#: from Tsit5's embedded pair (diffrax's `Tsit5.tableau.b_error`: the step's stages and the
+#: FSAL derivative at its end, no extra vector field), one value per member, over the steps
+#: it took (the step that failed included):
+#: - ``leg_error``: sum over steps of the largest leg-length change, m, that the step's local
+#:   error estimate makes (a global-error proxy: the local errors added without decay);
+#: - ``max_local_leg_error``: the largest such change in one step, m;
+#: - ``max_local_error``: the largest RMS norm of the local error estimate of the scaled
+#:   state (`State.typical_scale` units, the RMS over the 90 components);
+#: inf where the estimate is not finite.
+ERROR_NAMES = ("leg_error", "max_local_leg_error", "max_local_error")
+
+
+def _tsit5_error_weights() -> jax.Array:
+    """(7,) weights of the local error estimate h sum_i b_error_i k_i over Tsit5's seven
+    stage derivatives (the 7th: f at the step end, FSAL), from diffrax's tableau."""
+    return jnp.asarray(np.asarray(diffrax.Tsit5.tableau.b_error, dtype=np.float64))
+
+
+def _error_init(B):
+    z = jnp.zeros((B,))
+    return {"leg_error": z, "max_local_leg_error": z, "max_local_error": z}
+
+
+def _error_update(acc, E, legs_n, legs_e, live):
+    """Add one step: `E` (B, 90) the scaled local error estimate, `legs_n`, `legs_e` (B, 6)
+    the leg lengths at the step end and at the step end less `E`; members not `live` keep
+    their values."""
+    d_leg = jnp.max(jnp.abs(legs_n - legs_e), axis=-1)
+    d_leg = jnp.where(jnp.isfinite(d_leg), d_leg, jnp.inf)
+    rms = jnp.sqrt(jnp.mean(E**2, axis=-1))
+    rms = jnp.where(jnp.isfinite(rms), rms, jnp.inf)
+    return {
+        "leg_error": acc["leg_error"] + jnp.where(live, d_leg, 0.0),
+        "max_local_leg_error": jnp.maximum(acc["max_local_leg_error"],
+                                           jnp.where(live, d_leg, 0.0)),  # fmt: skip
+        "max_local_error": jnp.maximum(acc["max_local_error"], jnp.where(live, rms, 0.0)),
+    }
+
+
+def _error_finish(acc):
+    return dict(acc)
+
+
+def _dense_solve(*, f, member_out, margin_of, legs_of, params, Y0, scale, t0, h, n, B, settle,
+                 channels, metric_times, save_times, checkpoint_steps) -> FixedStepResult:  # fmt: skip
     """`fixed_step_batch` with Tsit5 and its dense output (see there)."""
     a, b, c = _tableau("tsit5")
     S = len(b)  # six stages; the seventh is f at the step end (FSAL: the next step's first)
@@ -610,6 +662,7 @@ def _dense_solve(*, f, member_out, margin_of, params, Y0, scale, t0, h, n, B, se
     for i, row in enumerate(a):
         A[i, : len(row)] = row
     A_, b_, c_ = jnp.asarray(A), jnp.asarray(b), jnp.asarray(c)
+    b_err = _tsit5_error_weights()
     mp = _points(metric_times, t0, h, n) if metric_times is not None else None
     sp = _points(save_times, t0, h, n) if save_times is not None else None
     # one trace of the batched vector field for its three uses (the start, the stage loop,
@@ -654,12 +707,15 @@ def _dense_solve(*, f, member_out, margin_of, params, Y0, scale, t0, h, n, B, se
     K0 = f(t0, Y0)
 
     def body(carry, xs):
-        Y, K1, live, status, t_end, acc = carry
+        Y, K1, live, status, t_end, acc, err = carry
         k, mx, sx = xs
         t, tn = t0 + k * h, t0 + (k + 1) * h
         Yn, K = step(t, tn, Y, K1)
+        E = h * jnp.tensordot(b_err, K, axes=1)  # the local error estimate (scaled state)
+        legs_n = legs_of(Yn)
+        err = _error_update(err, E, legs_n, legs_of(Yn - E), live)
         finite = jnp.all(jnp.isfinite(Yn), axis=-1)
-        inside = margin_of(State.from_flat(Yn * scale), None) > 0.0
+        inside = margin_of(None, {"l_p": legs_n}) > 0.0
         ok = live & finite & inside  # the whole step is kept or dropped
         newly = live & ~ok
         status = jnp.where(newly, jnp.where(finite, STATUS_STROKE, STATUS_NONFINITE), status)
@@ -677,18 +733,19 @@ def _dense_solve(*, f, member_out, margin_of, params, Y0, scale, t0, h, n, B, se
             rec = {ch: masked(outs[ch], mask[:, None] & ok[None, :]) for ch in channels}
         Y = jnp.where(ok[:, None], Yn, Y)
         K1 = jnp.where(ok[:, None], K[-1], K1)
-        return (Y, K1, ok, status, t_end, acc), rec
+        return (Y, K1, ok, status, t_end, acc, err), rec
 
     def table(p):
         if p is None or not p.m:
             return None
         return tuple(jnp.asarray(x) for x in (p.theta, p.tau, p.mask))
 
-    carry0 = (Y0, K0, live0, status0.astype(jnp.int32), jnp.full((B,), t0), acc0)
+    carry0 = (Y0, K0, live0, status0.astype(jnp.int32), jnp.full((B,), t0), acc0,
+              _error_init(B))  # fmt: skip
     fn = jax.checkpoint(body) if checkpoint_steps else body
     xs = (jnp.arange(n), table(mp), table(sp))
     carry, recs = jax.lax.scan(fn, carry0, xs)
-    Y, _, _, status, t_end, acc = carry
+    Y, _, _, status, t_end, acc, err = carry
     chans, ts = {}, jnp.zeros((0,))
     if sp is not None:
         ts = jnp.asarray(np.asarray(save_times, dtype=np.float64))
@@ -703,6 +760,7 @@ def _dense_solve(*, f, member_out, margin_of, params, Y0, scale, t0, h, n, B, se
         channels=chans,
         state=None,
         metrics=_metrics_finish(acc) if mp is not None else {},
+        error=_error_finish(err),
         y_end=State.from_flat(Y * scale),
         status=status,
         t_end=t_end,

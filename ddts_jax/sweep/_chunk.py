@@ -39,6 +39,14 @@ from .._status import Status
 from ._export import maybe_exported
 from ._spec import BUILTIN_METRICS, FIXED_METHOD, SweepSpec
 
+#: the fixed-step error estimate a sweep row carries (`error_estimate`, m): the largest
+#: leg-length change that one step's embedded local error estimate makes
+#: (`_fixed_batch.ERROR_NAMES`); a sample whose estimate exceeds the accuracy asked for, or
+#: whose state turned non-finite, is redone with the adaptive solver (docs/sweep.md)
+ERROR_ESTIMATE = "max_local_leg_error"
+#: samples per call of the adaptive solver that redoes them (at most the sweep's chunk)
+FALLBACK_CHUNK = 8
+
 
 def status_text(code: int, detail: str = "") -> str:
     """The `status` column's text of a sample (`Status.text`; docs/sweep.md)."""
@@ -221,6 +229,8 @@ def _fixed_step_body(spec: SweepSpec, with_values):
             "n_steps": jnp.round(r.t_end / h).astype(jnp.int32),
             "status": status,
             "t_end": r.t_end,
+            # whether the step serves the sample (`ChunkRunner._check_fixed_step`)
+            "error": r.error[ERROR_ESTIMATE],
         }
         if stride:
             out["history"] = jnp.concatenate([r.channels[c] for c in spec.history_channels],
@@ -244,6 +254,7 @@ class ChunkRunner:
                                      spec.command)  # fmt: skip
         self._all: np.ndarray | None = None  # the sample table, when first needed
         self._base_dict = params_to_dict(spec.params)
+        self._fallback_runner: ChunkRunner | None = None  # (the accuracy mode's redo)
 
     def warm(self) -> bool:
         """Compile the chunk function ahead of its first chunk (`ExportedChunk.warm`);
@@ -281,6 +292,8 @@ class ChunkRunner:
         pad = np.repeat(filler[None], spec.chunk - len(batch), axis=0)
         out = self._fn(self._params, self._command, jnp.asarray(np.concatenate([batch, pad])))
         out = {k: np.array(v[: hi - lo]) for k, v in jax.device_get(out).items()}
+        if spec.accuracy is not None:
+            self._check_fixed_step(out, values, invalid)
         codes = out["status"].astype(np.int64)
         for i in invalid:
             codes[i] = Status.INVALID_PARAMS
@@ -290,11 +303,55 @@ class ChunkRunner:
             out["t_end"][i] = np.nan
             if "history" in out:
                 out["history"][i] = np.nan
+            if "solver" in out:  # (the accuracy mode)
+                out["error_estimate"][i] = np.nan
+                out["solver"][i] = "none"
         out["status_text"] = [status_text(int(c), invalid.get(i, "")) for i, c in
                               enumerate(codes)]  # fmt: skip
         out["values"] = values
         out["sample"] = np.arange(lo, hi, dtype=np.int64)
         return out
+
+    def run_values(self, values: np.ndarray) -> dict[str, Any]:
+        """The raw results (no status text) of the samples `values` (m, d), in calls of
+        `spec.chunk` samples (the last one padded with copies of its first row)."""
+        C, parts = self.spec.chunk, []
+        for lo in range(0, len(values), C):
+            block = values[lo : lo + C]
+            pad = np.repeat(block[:1], C - len(block), axis=0)
+            res = self._fn(self._params, self._command, jnp.asarray(np.concatenate([block, pad])))
+            parts.append({k: np.array(v[: len(block)]) for k, v in jax.device_get(res).items()})
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+    def _check_fixed_step(self, out: dict[str, Any], values: np.ndarray,
+                          invalid: dict[int, str]) -> None:  # fmt: skip
+        """The `accuracy` mode: whether the fixed step served each sample.  A sample whose
+        error estimate (`ERROR_ESTIMATE`, m) exceeds the accuracy asked for or is not
+        finite, or whose state turned non-finite, is redone with the adaptive solver
+        (`SweepSpec.fallback_spec`) and its row holds that solve's results (`solver`
+        "adaptive"): the fixed step's instability is never reported as the facility's
+        failure (a stroke or a non-finite state).  Adds `error_estimate` and `solver`."""
+        est = np.asarray(out.pop("error"), dtype=np.float64)
+        codes = out["status"]
+        acc = self.spec.accuracy
+        redo = [i for i in range(len(values)) if i not in invalid
+                and codes[i] != Status.INVALID_PARAMS
+                and (not est[i] <= acc or codes[i] == Status.NONFINITE)]  # fmt: skip
+        solver = np.where(codes == Status.INVALID_PARAMS, "none", "fixed").astype(object)
+        if redo:
+            res = self._fallback().run_values(values[redo])
+            for k in ("metrics", "grads", "n_steps", "status", "t_end", "history"):
+                if k in out:
+                    out[k] = out[k].astype(np.result_type(out[k], res[k]))
+                    out[k][redo] = res[k]
+            solver[redo] = "adaptive"
+        out["error_estimate"] = np.where(np.isnan(est), np.inf, est)
+        out["solver"] = solver
+
+    def _fallback(self) -> ChunkRunner:
+        if self._fallback_runner is None:
+            self._fallback_runner = ChunkRunner(self.spec.fallback_spec())
+        return self._fallback_runner
 
     def _invalid(self, values: np.ndarray) -> dict[int, str]:
         """{row: reason} of the physically impossible samples (`validate_params`), which are
@@ -336,6 +393,9 @@ class ChunkRunner:
             "values": values,
             "sample": np.arange(lo, hi, dtype=np.int64),
         }
+        if spec.accuracy is not None:  # not simulated
+            out["error_estimate"] = np.full(n, np.nan)
+            out["solver"] = np.array(["none"] * n, dtype=object)
         if spec.history_stride:
             n_t = len(range(0, _n_times(spec), spec.history_stride))
             out["history"] = np.full((n, n_t, 6 * len(spec.history_channels)), np.nan)

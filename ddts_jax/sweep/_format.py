@@ -19,6 +19,7 @@ METRIC_DISPLAY: dict[str, tuple[str, float]] = {
     "max_bending": ("um", 1e6),
     "n_steps": ("-", 1.0),
     "t_end": ("s", 1.0),
+    "error_estimate": ("um", 1e6),
 }  # fmt: skip
 
 #: SI units of the metrics as stored
@@ -26,7 +27,7 @@ METRIC_SI_UNITS: dict[str, str] = {
     "max_leg_error": "m", "rms_leg_error": "m",
     **{f"max_pose_error_{n}": ("m" if n in ("x_I", "y_I", "z_I") else "rad") for n in POSE_NAMES},
     "max_abs_dp": "Pa", "min_stroke_margin": "m", "max_bending": "m", "n_steps": "-",
-    "t_end": "s",
+    "t_end": "s", "error_estimate": "m",
 }  # fmt: skip
 
 #: the metrics the sweep figure shows by default (the ones a tolerance study reads first)

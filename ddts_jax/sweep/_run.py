@@ -133,7 +133,7 @@ def summary(table: pa.Table, spec: SweepSpec) -> str:
               f"{'max':>11}")  # fmt: skip
     lines.append(header)
     metric_cols = [c for c in table.column_names
-                   if c not in ("sample", "status", "t_end") and c not in spec.keys]  # fmt: skip
+                   if c not in ("sample", "status", "t_end", "solver") and c not in spec.keys]  # fmt: skip
     for name in metric_cols:
         unit, f = metric_display(name)
         x = np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=np.float64)[ok]
@@ -143,6 +143,17 @@ def summary(table: pa.Table, spec: SweepSpec) -> str:
             continue
         q = np.quantile(x, [0.0, 0.05, 0.5, 0.95, 1.0]) * f
         lines.append(f"{name:<40}{unit:<12}" + "".join(f"{v:>11.4g}" for v in q))
+    if spec.accuracy is not None and "error_estimate" in table.column_names:
+        est = np.asarray(table.column("error_estimate").to_numpy(zero_copy_only=False),
+                         dtype=np.float64)  # fmt: skip
+        solver = np.asarray(table.column("solver").to_pylist(), dtype=object)
+        above = ~(est <= spec.accuracy) & (solver != "none")
+        redone = solver == "adaptive"
+        lines.append(f"fixed step {spec.fixed_step * 1e3:g} ms: {int(above.sum())} of "
+                     f"{int((solver != 'none').sum())} samples above the accuracy "
+                     f"{spec.accuracy:g} m by its error estimate (error_estimate); "
+                     f"{int(redone.sum())} redone with the adaptive solver (solver = "
+                     f"adaptive{_first(table, redone)})")  # fmt: skip
     if (~ok).any():
         kinds, counts = np.unique(status[~ok], return_counts=True)
         lines.append("failures:")
@@ -151,3 +162,11 @@ def summary(table: pa.Table, spec: SweepSpec) -> str:
             lines.append(f"  {count:>6} x {kind} (samples {', '.join(map(str, first))}"
                          f"{', ...' if count > 5 else ''})")  # fmt: skip
     return "\n".join(lines)
+
+
+def _first(table: pa.Table, mask: np.ndarray, most: int = 5) -> str:
+    """", samples 1, 3, ..." for the rows of `mask` (empty when none)."""
+    first = table.column("sample").to_numpy()[mask][:most].tolist()
+    if not first:
+        return ""
+    return f": samples {', '.join(map(str, first))}{', ...' if mask.sum() > most else ''}"

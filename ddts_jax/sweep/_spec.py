@@ -317,6 +317,18 @@ class SweepSpec:
                              "fixed-step mode does not build (it accumulates the built-in "
                              "metrics as it steps); use the adaptive solver")  # fmt: skip
 
+    def fallback_spec(self) -> SweepSpec:
+        """The adaptive definition that redoes the samples the fixed step does not serve
+        (`accuracy` mode; `_chunk.ChunkRunner`): the same sweep with the adaptive solver at
+        its defaults (rtol `DEFAULT_RTOL`: 1.4e-8 m leg-length error over 10 s on the
+        reference case, benchmarks/matched_accuracy.json, `diffrax_tsit5_I_rtol1e-6`,
+        below every accuracy of the step table) in chunks of at most `FALLBACK_CHUNK`."""
+        from ._chunk import FALLBACK_CHUNK
+
+        if self.accuracy is None:
+            raise ValueError("fallback_spec belongs to the accuracy (fixed-step) mode")
+        return dataclasses.replace(self, accuracy=None, chunk=min(self.chunk, FALLBACK_CHUNK))
+
     @property
     def fixed_step(self) -> float | None:
         """The step of the `accuracy` mode, s (`step_for_accuracy`); None when adaptive."""
@@ -405,7 +417,8 @@ class SweepSpec:
         if self.accuracy is not None:  # (adaptive definitions keep their keys and hashes)
             for key in ("shared_step", "max_steps", "rtol"):
                 del out[key]
-            out.update(accuracy=self.accuracy, method=FIXED_METHOD, step=self.fixed_step)
+            out.update(accuracy=self.accuracy, method=FIXED_METHOD, step=self.fixed_step,
+                       fallback=f"adaptive, rtol {DEFAULT_RTOL:g}")  # fmt: skip
         return out
 
     def definition_hash(self) -> str:

@@ -38,6 +38,9 @@ def table_from_chunk(spec: SweepSpec, names: tuple[str, ...], out: dict[str, Any
     cols["n_steps"] = pa.array(np.asarray(out["n_steps"], np.int64), pa.int64())
     cols["t_end"] = pa.array(out["t_end"], pa.float64())
     cols["status"] = pa.array(out["status_text"], pa.string())
+    if spec.accuracy is not None:  # which solver gave the row, and the fixed step's estimate
+        cols["solver"] = pa.array(list(out["solver"]), pa.string())
+        cols["error_estimate"] = pa.array(out["error_estimate"], pa.float64())
     grads = out["grads"]
     for g, metric in enumerate(spec.gradient_names()):
         for j, key in enumerate(spec.keys):
