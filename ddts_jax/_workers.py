@@ -28,13 +28,16 @@ Used by the CLI, the sweep's worker engines (`sweep/_engines.py`) and `benchmark
 from __future__ import annotations
 
 import os
+import tempfile
 from collections.abc import Sequence
+from pathlib import Path
 
 __all__ = [
     "SINGLE_KERNEL_LOOPS",
     "WORKER_XLA_FLAGS",
     "add_xla_flags",
     "available_cores",
+    "claim_core",
     "pin_to_core",
     "use_single_kernel_loops",
 ]
@@ -88,6 +91,54 @@ def available_cores() -> list[int]:
         return []
 
 
+def core_claims_dir() -> Path:
+    """The folder of the per-core claim files (`claim_core`): one per user and machine, in
+    the system's temporary folder, so that every sweep of this user sees the others'."""
+    uid = os.getuid() if hasattr(os, "getuid") else "user"
+    return Path(tempfile.gettempdir()) / f"ddts_jax-cores-{uid}"
+
+
+#: the open claim files of this process (each holds its core's lock until the process ends)
+_CLAIMS: list[int] = []
+
+
+def claim_core(cores: Sequence[int], start: int = 0, folder: os.PathLike | None = None,
+               ) -> int | None:  # fmt: skip
+    """Claim a core of `cores` that no other process holds: the first free one from
+    position `start` on (cyclically), or None when every one is held.
+
+    A claim is an exclusive `fcntl.flock` on ``<folder>/core-<n>.lock`` (default
+    `core_claims_dir()`), held by an open file of this process until it exits: the kernel
+    drops it then, also after a crash or `kill -9`, so no claim outlives its process.
+    Only cores in `cores` are considered (the caller passes its affinity mask,
+    `available_cores()`).  None as well where locks are not available (not POSIX, the
+    folder cannot be written): the caller then runs unpinned."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX
+        return None
+    cores = list(cores)
+    folder = Path(core_claims_dir() if folder is None else folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    for j in range(len(cores)):
+        core = int(cores[(start + j) % len(cores)])
+        try:
+            fd = os.open(folder / f"core-{core}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:  # held by another process (or by another claim of this one)
+            os.close(fd)
+            continue
+        _CLAIMS.append(fd)
+        return core
+    return None
+
+
 def pin_to_core(core: int) -> bool:
     """Pin this process to one core; False where that is not possible (not Linux, not
     allowed): the process then runs unpinned."""
@@ -101,8 +152,10 @@ def pin_to_core(core: int) -> bool:
 def init_worker(xla_flags: str, counter=None, cores: Sequence[int] = (),
                 cache_dir: str | None = None, then: tuple | None = None) -> None:  # fmt: skip
     """Initializer of a spawned worker, before it imports jax: the XLA flags, a core of its
-    own (the `counter`-th of `cores`, when given), and the parent's compilation cache
-    folder (`_cache.enable_compilation_cache`).  `then`: ``(module, function, args)`` to
+    own (when `counter` and `cores` are given: the first core of `cores` that no other
+    process has claimed, from the `counter`-th on, `claim_core`; none free: unpinned, so
+    that concurrent sweeps never stack their workers on the same cores), and the parent's
+    compilation cache folder (`_cache.enable_compilation_cache`).  `then`: ``(module, function, args)`` to
     call after that, e.g. a warm-up that imports and compiles while the parent prepares
     the first task; an exception there is dropped (the first task meets it again and
     reports it, where an initializer that raises would break a process pool)."""
@@ -111,7 +164,12 @@ def init_worker(xla_flags: str, counter=None, cores: Sequence[int] = (),
         with counter.get_lock():
             k = counter.value
             counter.value += 1
-        pin_to_core(cores[k % len(cores)])
+        # only cores this process may use (its mask, inherited from the parent, may have
+        # changed since the parent listed `cores`)
+        allowed = set(available_cores())
+        core = claim_core([c for c in cores if not allowed or c in allowed], k)
+        if core is not None:
+            pin_to_core(core)
     from ._cache import enable_compilation_cache
 
     enable_compilation_cache(cache_dir)

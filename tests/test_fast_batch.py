@@ -176,3 +176,44 @@ def test_step_table_is_the_measurement():
         for dt, err in table.items():
             got = measured[(method, dt)]
             assert (got == err == float("inf")) or abs(got - err) <= 5e-3 * err, (method, dt)
+
+
+def test_error_estimate_is_diffrax_tsit5_embedded_error(batch, command):
+    """`FixedStepResult.error` (dense output): over one 5 ms step the estimate is the local
+    error of diffrax's own `Tsit5().step` (the embedded pair, `y_error`) on the same scaled
+    vector field: its RMS norm and the leg-length change it makes, member by member."""
+    import diffrax
+
+    from ddts_jax._fixed_batch import ERROR_NAMES
+    from ddts_jax._kinematics import leg_vectors, rotation_matrix
+    from ddts_jax._state import State
+
+    h = 5e-3
+    res = jax.jit(lambda p: fixed_step_batch(
+        p, command, h, h, method="tsit5", save_every=None, metrics=True,
+        metric_times=np.array([0.0, h])))(batch)  # fmt: skip
+    assert set(res.error) == set(ERROR_NAMES) and res.n_steps == 1
+    scale = State.typical_scale().to_flat()
+
+    def one(p):
+        def f(t, y, args):
+            return ddts_jax.vector_field(t, State.from_flat(y * scale), (p, command)).to_flat() \
+                / scale  # fmt: skip
+
+        def legs(y):
+            s = State.from_flat(y * scale)
+            return jnp.sqrt(jnp.sum(leg_vectors(p.geometry, s.r_I, rotation_matrix(s.euler))
+                                    ** 2, -1))  # fmt: skip
+
+        y0 = ddts_jax.initial_state(p, command, 0.0).to_flat() / scale
+        solver, term = diffrax.Tsit5(), diffrax.ODETerm(f)
+        state = solver.init(term, 0.0, h, y0, None)
+        y1, y_err, _, _, _ = solver.step(term, 0.0, h, y0, None, state, made_jump=False)
+        return jnp.sqrt(jnp.mean(y_err**2)), jnp.max(jnp.abs(legs(y1) - legs(y1 - y_err)))
+
+    rms, leg = jax.jit(jax.vmap(one))(batch)
+    assert np.all(np.asarray(rms) > 0)
+    np.testing.assert_allclose(res.error["max_local_error"], rms, rtol=1e-9)
+    np.testing.assert_allclose(res.error["max_local_leg_error"], leg, rtol=1e-6, atol=1e-15)
+    # one step: the sum over steps is that step's value
+    np.testing.assert_array_equal(res.error["leg_error"], res.error["max_local_leg_error"])

@@ -293,6 +293,73 @@ def test_worker_processes_are_pinned_one_per_core():
     assert {a[0] for a in got} == set(cores[:2]), got
 
 
+def test_core_claims_are_exclusive_and_within_the_given_cores(tmp_path):
+    """`claim_core`: a core held by one claim is not given to another (a claim is an
+    flock on a per-core file: two sweeps' workers never share a core), only the cores
+    passed are considered, None when all are held; closing the claim frees the core."""
+    import os
+
+    from ddts_jax import _workers
+
+    before = list(_workers._CLAIMS)
+    try:
+        assert _workers.claim_core([5, 7], 0, tmp_path) == 5
+        assert _workers.claim_core([5, 7], 0, tmp_path) == 7  # 5 is held: the next one
+        assert _workers.claim_core([5, 7], 1, tmp_path) is None
+        assert _workers.claim_core([9], 0, tmp_path) == 9
+        assert sorted(p.name for p in tmp_path.iterdir()) == [
+            "core-5.lock", "core-7.lock", "core-9.lock"]  # fmt: skip
+        os.close(_workers._CLAIMS.pop(len(before)))  # the claim of core 5 ends
+        assert _workers.claim_core([5, 7], 1, tmp_path) == 5
+    finally:
+        for fd in _workers._CLAIMS[len(before):]:
+            os.close(fd)
+        del _workers._CLAIMS[len(before):]
+
+
+_MASKED_WORKER = """
+import json, multiprocessing, os, sys
+from ddts_jax._workers import init_worker
+os.sched_setaffinity(0, {int(sys.argv[1])})
+init_worker("", multiprocessing.Value("i", 0), tuple(json.loads(sys.argv[2])), None)
+print(json.dumps(sorted(os.sched_getaffinity(0))))
+"""
+
+
+def test_a_worker_is_pinned_inside_its_affinity_mask(tmp_path):
+    """A worker whose affinity mask is one core (as under `taskset`) is pinned to that
+    core even when the parent's list of cores starts elsewhere (before: the first of the
+    list, outside the mask)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    cores = sorted(os.sched_getaffinity(0))
+    if len(cores) < 2:
+        pytest.skip("needs two cores")
+    env = {**os.environ, "TMPDIR": str(tmp_path)}  # its own claim folder
+    out = subprocess.run([sys.executable, "-c", _MASKED_WORKER, str(cores[-1]),
+                          json.dumps(cores)], env=env, capture_output=True, text=True,
+                         timeout=120, check=True).stdout  # fmt: skip
+    assert json.loads(out.strip().splitlines()[-1]) == [cores[-1]]
+
+
+def test_dask_workers_extend_the_users_xla_flags(monkeypatch):
+    import os
+
+    from ddts_jax._workers import WORKER_XLA_FLAGS
+    from ddts_jax.sweep._engines import dask_worker_env, extend_xla_flags
+
+    monkeypatch.setenv("XLA_FLAGS", "--xla_dump_to=/tmp/x")
+    assert dask_worker_env(2) == {"XLA_FLAGS": "--xla_dump_to=/tmp/x " + WORKER_XLA_FLAGS}
+    assert dask_worker_env(1) == {}
+    assert os.environ["XLA_FLAGS"] == "--xla_dump_to=/tmp/x"  # this process: unchanged
+    monkeypatch.delenv("XLA_FLAGS")
+    assert dask_worker_env(2) == {"XLA_FLAGS": WORKER_XLA_FLAGS}
+    assert extend_xla_flags("", " --a ") == "--a"
+
+
 def _affinity_after_pause(_):
     import time
 

@@ -90,7 +90,13 @@ def test_accuracy_sweep_agrees_with_the_adaptive_sweep(mixed):
     """The same rows to the step's accuracy: the metrics are taken at the same 100 Hz times
     (Tsit5's dense output), so they differ only by the integration error."""
     adaptive, fixed = mixed
-    assert fixed.column_names == adaptive.column_names
+    # the fixed-step rows carry which solver gave them and the fixed step's error estimate
+    extra = ["solver", "error_estimate"]
+    names = adaptive.column_names
+    at = names.index("status") + 1
+    assert fixed.column_names == names[:at] + extra + names[at:]
+    assert list(col(fixed, "solver")[0::3]) == ["fixed"] * 5
+    assert np.all(col(fixed, "error_estimate")[0::3] <= ACC)
     np.testing.assert_array_equal(col(fixed, "status"), col(adaptive, "status"))
     np.testing.assert_array_equal(col(fixed, "hydraulics.beta_e"),
                                   col(adaptive, "hydraulics.beta_e"))
@@ -115,24 +121,64 @@ def test_accuracy_sweep_agrees_with_the_adaptive_sweep(mixed):
 def test_accuracy_failing_members_fail_alone(mixed, params, command):
     """Unstable (stroke) and invalid members get their status text and NaN metrics; the good
     members are bit-for-bit those of the sweep without them (the batch is elementwise)."""
-    _, fixed = mixed
+    adaptive, fixed = mixed
     status = col(fixed, "status")
     assert list(status[0::3]) == ["ok"] * 5
     assert all(s == "stroke limit exceeded" for s in status[1::3])
     assert all(s.startswith("invalid parameters: servo.K_g = -1.0: must be positive")
                for s in status[2::3])  # fmt: skip
-    # the stroke failure: t_end is the last step end inside the stroke (within a step of the
-    # crossing), n_steps the steps before it; the invalid ones are not simulated
-    h = T1 / 55
+    # K_g = 50: the loop is unstable and outruns the 5.5 ms step (its error estimate far
+    # above the accuracy), so the fixed step cannot tell: the adaptive solver redoes the
+    # sample and finds the stroke failure, at its own t_end; the invalid ones are not
+    # simulated
+    assert list(col(fixed, "solver")[1::3]) == ["adaptive"] * 5
+    assert np.all(col(fixed, "error_estimate")[1::3] > ACC)
+    assert list(col(fixed, "solver")[2::3]) == ["none"] * 5
     t_end = col(fixed, "t_end")
     assert np.all((t_end[1::3] > 0) & (t_end[1::3] < 0.05))
-    np.testing.assert_array_equal(col(fixed, "n_steps")[1::3], np.round(t_end[1::3] / h))
+    for name in ("t_end", "n_steps", "status"):
+        np.testing.assert_array_equal(col(fixed, name)[1::3], col(adaptive, name)[1::3])
     assert np.all(np.isnan(t_end[2::3])) and np.all(col(fixed, "n_steps")[2::3] == 0)
+    assert np.all(np.isnan(col(fixed, "error_estimate")[2::3]))
     good = run_sweep(make_spec(params, command, accuracy=ACC), progress=False)
     for name in BUILTIN_METRICS + ("n_steps", "t_end", "hydraulics.beta_e"):
         np.testing.assert_array_equal(col(fixed, name)[0::3], col(good, name), err_msg=name)
     text = summary(fixed, make_spec(params, command, accuracy=ACC))
     assert "5 x stroke limit exceeded" in text and "15 samples, 5 ok, 10 failed" in text
+    assert ("fixed step 5.5 ms: 5 of 10 samples above the accuracy 1e-06 m by its error "
+            "estimate (error_estimate); 5 redone with the adaptive solver (solver = adaptive: "
+            "samples 1, 4, 7, 10, 13)") in text
+
+
+def test_accuracy_unstable_step_is_redone_not_reported_as_stroke(params, command):
+    """Issue 19, item 4: the 5.5 ms step of the table sits near Tsit5's stability edge; for
+    faster servo valves (omega_s 700 rad/s) and position filters (omega_v 640 rad/s) it goes
+    unstable and the facility seemed to leave its stroke (4 of these 8 samples did before:
+    'stroke limit exceeded' at 0.12-0.15 s).  The embedded error estimate flags them (and
+    640/600, unstable but not yet out of stroke by 0.3 s); the adaptive solver redoes them:
+    all eight are ok, the redone rows are the adaptive sweep's, the others agree with it."""
+    vary = {"servo.omega_v": "grid:502.65,560,600,640", "servo.omega_s": "grid:600,700"}
+    kw = {"settle": SETTLE, "rate": RATE, "chunk": CHUNK}
+    adaptive = run_sweep(SweepSpec(params, command, T1, vary, **kw), progress=False)
+    spec = SweepSpec(params, command, T1, vary, accuracy=ACC, **kw)
+    fixed = run_sweep(spec, progress=False)
+    assert list(col(fixed, "status")) == ["ok"] * 8
+    solver = col(fixed, "solver")
+    redo = np.array([1, 3, 5, 6, 7])
+    assert list(np.flatnonzero(solver == "adaptive")) == list(redo)
+    assert list(np.flatnonzero(solver == "fixed")) == [0, 2, 4]
+    est = col(fixed, "error_estimate")
+    assert np.all(est[solver == "fixed"] <= ACC) and np.all(est[redo] > 10 * ACC)
+    for name in BUILTIN_METRICS + ("n_steps", "t_end"):
+        np.testing.assert_array_equal(col(fixed, name)[redo], col(adaptive, name)[redo],
+                                      err_msg=name)  # fmt: skip
+    for name in ("max_leg_error", "rms_leg_error", "min_stroke_margin"):
+        np.testing.assert_allclose(col(fixed, name), col(adaptive, name), rtol=0,
+                                   atol=3 * ACC, err_msg=name)  # fmt: skip
+    text = summary(fixed, spec)
+    assert "8 samples, 8 ok, 0 failed" in text
+    assert "5 of 8 samples above the accuracy 1e-06 m" in text
+    assert "5 redone with the adaptive solver (solver = adaptive: samples 1, 3, 5, 6, 7)" in text
 
 
 def test_accuracy_gradients_match_finite_differences(params, command):
@@ -168,6 +214,7 @@ def test_accuracy_resume_gives_the_identical_file_and_refuses_another_accuracy(
         run_sweep(other, out, progress=False)
     adaptive = make_spec(params, command, n=10)
     with pytest.raises(SweepError, match=r"different sweep \(accuracy 1e-06 -> '\(none\)'; "
+                                         r"fallback 'adaptive, rtol 1e-06' -> '\(none\)'; "
                                          r"max_steps '\(none\)' -> 950"):  # fmt: skip
         run_sweep(adaptive, out, progress=False)
     computed = []

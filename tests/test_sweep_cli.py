@@ -188,6 +188,31 @@ def test_resume_after_kill_9_gives_the_identical_file(tmp_path, capsys):
     assert "already holds this sweep: nothing to compute" in capsys.readouterr().err
 
 
+def test_two_concurrent_sweeps_give_the_rows_of_a_lone_sweep(tmp_path):
+    """Issue 19, item 7: two `ddts sweep --workers 2` started at once (separate processes,
+    four workers on this machine's cores: each worker claims a core no other holds, or
+    runs unpinned) both end with the file of a lone sweep, byte for byte."""
+    import subprocess
+    import sys
+
+    argv = BASE + VARY + ["--n", "8"]  # 2 chunks of 4
+    ref = tmp_path / "ref.parquet"
+    assert main(argv + ["--out", str(ref)]) == 0
+    outs = [tmp_path / f"out{i}.parquet" for i in range(2)]
+    procs = [subprocess.Popen([sys.executable, "-m", "ddts_jax", *argv, "--workers", "2",
+                               "--out", str(out)], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True)
+             for out in outs]  # fmt: skip
+    try:
+        errs = [p.communicate(timeout=600)[1] for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    assert [p.returncode for p in procs] == [0, 0], errs
+    for out in outs:
+        assert out.read_bytes() == ref.read_bytes()
+
+
 def test_ctrl_c_says_what_is_kept_and_how_to_resume(tmp_path):
     """SIGINT (Ctrl-C) to a running `ddts sweep`: exit 130 and one line saying how many
     chunks are kept and that the same command resumes."""

@@ -60,12 +60,17 @@ solvers: by default every sample has its own adaptive Tsit5 step (--rtol, --max-
   Tsit5 steps (fixed_step_batch) instead: the largest step of the table measured for the
   reference facility and the default sine command (benchmarks/matched_accuracy.json) whose
   leg-length error stays within METRES; the metrics and histories are taken at the same
-  --rate times (Tsit5's dense output).  A different --accuracy is a different sweep.
+  --rate times (Tsit5's dense output).  Each step's embedded error estimate is checked:
+  a sample whose estimate exceeds METRES (the step went unstable or is too large for it)
+  or whose state turns non-finite is redone with the adaptive solver (rtol 1e-6), never
+  reported as a stroke failure; its row says solver = adaptive.  A different --accuracy
+  is a different sweep.
 
 results (--out FILE.parquet), one row per sample:
   sample, one column per varied key, max_leg_error, rms_leg_error (|l_p - l_c| over the
   six legs, t >= --settle), max_pose_error_<x_I..phi> (t >= --settle), max_abs_dp,
-  min_stroke_margin, max_bending, n_steps, t_end, status ('ok' or the failure), and with
+  min_stroke_margin, max_bending, n_steps, t_end, status ('ok' or the failure), with
+  --accuracy solver (fixed / adaptive / none) and error_estimate (m), and with
   --gradients d_rms_leg_error/d_<key> (forward-mode autodiff).  Metrics are sampled at
   --rate and are NaN for failed samples.
   Chunks are written to <out>.parts/ as they finish: rerunning an interrupted sweep with the
@@ -109,9 +114,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                         "throughput, benchmarks/sweep_results.json) of the largest step "
                         "that keeps the leg lengths within METRES, from the step table "
                         "measured on the reference facility and the default sine command "
-                        "(benchmarks/matched_accuracy.json; a fixed step has no error control "
-                        "for other facilities or commands); metrics at the same --rate "
-                        "times; not with --shared-step, --rtol, --max-steps (default: the "
+                        "(benchmarks/matched_accuracy.json); a sample whose embedded "
+                        "error estimate exceeds METRES is redone with the adaptive solver "
+                        "(column solver); metrics at the same --rate times; not with --shared-step, --rtol, --max-steps (default: the "
                         "adaptive solver, --rtol)")
     p.add_argument("--rtol", metavar="R", type=_rtol,
                    default=None,

@@ -25,6 +25,21 @@ ENGINES = ("local", "dask")
 SCHEDULER_TIMEOUT = 5.0  # s to reach an existing Dask scheduler
 
 
+def extend_xla_flags(flags: str, current: str | None = None) -> str:
+    """`current` (default: this process's `XLA_FLAGS`) with `flags` appended: the value of
+    `XLA_FLAGS` for a worker process that keeps the user's own flags (this process's
+    environment is not changed)."""
+    current = os.environ.get("XLA_FLAGS", "") if current is None else current
+    return (current + " " + flags).strip() if flags else current.strip()
+
+
+def dask_worker_env(workers: int) -> dict[str, str]:
+    """The environment of a `LocalCluster`'s worker processes: the user's `XLA_FLAGS`
+    extended by one XLA thread per process when several share the cores
+    (`WORKER_XLA_FLAGS`); nothing set for a single worker (it inherits this process's)."""
+    return {"XLA_FLAGS": extend_xla_flags(WORKER_XLA_FLAGS)} if workers > 1 else {}
+
+
 def _cache_dir() -> str | None:
     """The compilation cache folder the workers share (this process's)."""
     enable_compilation_cache()
@@ -125,7 +140,7 @@ class Dask:
             self.cluster = LocalCluster(
                 n_workers=self.workers, threads_per_worker=1, processes=True,
                 dashboard_address=None, silence_logs=logging.ERROR,
-                env={"XLA_FLAGS": WORKER_XLA_FLAGS} if self.workers > 1 else {},
+                env=dask_worker_env(self.workers),
             )  # fmt: skip
             self.client = Client(self.cluster)
 
