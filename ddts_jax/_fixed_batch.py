@@ -308,7 +308,9 @@ def fixed_step_batch(
       dense output (the interpolant diffrax uses for `SaveAt(ts=...)`, from the step's
       stages and the FSAL derivative at its end, so no extra vector field per step), and
       `t` is `save_times`.  Method ``"tsit5"`` only.  The metrics are then those of a
-      `Solution` sampled at `metric_times` (the sweep's metrics at its `rate`).
+      `Solution` sampled at `metric_times` (the sweep's metrics at its `rate`).  This path
+      also forms Tsit5's embedded error estimate of every step (`FixedStepResult.error`,
+      `ERROR_NAMES`): whether the step serves each member (the sweep's `--accuracy` check).
     - `unroll_stages`: write the stages of rk4/tsit5 out (one vector field per stage in the
       compiled code) instead of a loop over stages (one field: a shorter compile).
     - `checkpoint_steps`: rematerialise each step under reverse-mode differentiation (only
@@ -443,9 +445,11 @@ def fixed_step_batch(
                 ks = jax.lax.fori_loop(0, S, stage, jnp.zeros((S,) + Y.shape, Y.dtype))
                 return Y + h * jnp.tensordot(b_, ks, axes=1)
 
+    def member_legs(p, y):
+        return jnp.sqrt(jnp.sum(leg_vectors(p.geometry, y.r_I, rotation_matrix(y.euler))**2, -1))
+
     def legs_from_state(ys):
-        return jax.vmap(lambda p, y: jnp.sqrt(jnp.sum(
-            leg_vectors(p.geometry, y.r_I, rotation_matrix(y.euler))**2, -1)))(params, ys)  # fmt: skip
+        return jax.vmap(member_legs)(params, ys)
 
     def legs_of(Y):  # (B, 90) scaled -> (B, 6) leg lengths, m
         return legs_from_state(State.from_flat(Y * scale))
@@ -467,8 +471,8 @@ def fixed_step_batch(
             raise ValueError("save_state is not available with save_times")
         return _dense_solve(
             f=f, member_out=member_out, margin_of=margin_of, legs_of=legs_of, params=params,
-            Y0=Y0, scale=scale, t0=float(t0), h=h, n=n, B=B, settle=settle, channels=tuple(channels),
-            metric_times=metric_times, save_times=save_times,
+            Y0=Y0, scale=scale, t0=float(t0), h=h, n=n, B=B, settle=settle,
+            channels=tuple(channels), metric_times=metric_times, save_times=save_times,
             checkpoint_steps=checkpoint_steps,
         )  # fmt: skip
 
@@ -654,7 +658,8 @@ def _error_finish(acc):
 
 
 def _dense_solve(*, f, member_out, margin_of, legs_of, params, Y0, scale, t0, h, n, B, settle,
-                 channels, metric_times, save_times, checkpoint_steps) -> FixedStepResult:  # fmt: skip
+                 channels, metric_times, save_times,
+                 checkpoint_steps) -> FixedStepResult:  # fmt: skip
     """`fixed_step_batch` with Tsit5 and its dense output (see there)."""
     a, b, c = _tableau("tsit5")
     S = len(b)  # six stages; the seventh is f at the step end (FSAL: the next step's first)

@@ -155,10 +155,11 @@ def init_worker(xla_flags: str, counter=None, cores: Sequence[int] = (),
     own (when `counter` and `cores` are given: the first core of `cores` that no other
     process has claimed, from the `counter`-th on, `claim_core`; none free: unpinned, so
     that concurrent sweeps never stack their workers on the same cores), and the parent's
-    compilation cache folder (`_cache.enable_compilation_cache`).  `then`: ``(module, function, args)`` to
-    call after that, e.g. a warm-up that imports and compiles while the parent prepares
-    the first task; an exception there is dropped (the first task meets it again and
-    reports it, where an initializer that raises would break a process pool)."""
+    compilation cache folder (`_cache.enable_compilation_cache`).  `then`: ``(module,
+    function, args)`` to call after that, e.g. a warm-up that imports and compiles while
+    the parent prepares the first task; an exception there is dropped (the first task
+    meets it again and reports it, where an initializer that raises would break a process
+    pool)."""
     add_xla_flags(xla_flags)
     if counter is not None and cores:
         with counter.get_lock():

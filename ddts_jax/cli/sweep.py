@@ -116,8 +116,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                         "measured on the reference facility and the default sine command "
                         "(benchmarks/matched_accuracy.json); a sample whose embedded "
                         "error estimate exceeds METRES is redone with the adaptive solver "
-                        "(column solver); metrics at the same --rate times; not with --shared-step, --rtol, --max-steps (default: the "
-                        "adaptive solver, --rtol)")
+                        "(column solver); metrics at the same --rate times; not with "
+                        "--shared-step, --rtol, --max-steps (default: the adaptive solver, "
+                        "--rtol)")
     p.add_argument("--rtol", metavar="R", type=_rtol,
                    default=None,
                    help="relative (and absolute) tolerance of the adaptive solver "

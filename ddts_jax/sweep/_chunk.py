@@ -345,7 +345,8 @@ class ChunkRunner:
                     out[k] = out[k].astype(np.result_type(out[k], res[k]))
                     out[k][redo] = res[k]
             solver[redo] = "adaptive"
-        out["error_estimate"] = np.where(np.isnan(est), np.inf, est)
+        out["error_estimate"] = np.where(solver == "none", np.nan,
+                                         np.where(np.isnan(est), np.inf, est))  # fmt: skip
         out["solver"] = solver
 
     def _fallback(self) -> ChunkRunner:

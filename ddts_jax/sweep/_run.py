@@ -132,8 +132,8 @@ def summary(table: pa.Table, spec: SweepSpec) -> str:
     header = (f"{'metric':<40}{'unit':<12}{'min':>11}{'p05':>11}{'median':>11}{'p95':>11}"
               f"{'max':>11}")  # fmt: skip
     lines.append(header)
-    metric_cols = [c for c in table.column_names
-                   if c not in ("sample", "status", "t_end", "solver") and c not in spec.keys]  # fmt: skip
+    skip = ("sample", "status", "t_end", "solver")
+    metric_cols = [c for c in table.column_names if c not in skip and c not in spec.keys]
     for name in metric_cols:
         unit, f = metric_display(name)
         x = np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=np.float64)[ok]
