@@ -191,18 +191,23 @@ def test_resume_after_kill_9_gives_the_identical_file(tmp_path, capsys):
 def test_two_concurrent_sweeps_give_the_rows_of_a_lone_sweep(tmp_path):
     """Issue 19, item 7: two `ddts sweep --workers 2` started at once (separate processes,
     four workers on this machine's cores: each worker claims a core no other holds, or
-    runs unpinned) both end with the file of a lone sweep, byte for byte."""
+    runs unpinned) both end with the file of a lone sweep, byte for byte.  The lone sweep
+    runs first, with the same workers, so that the concurrent ones find its compiled chunk
+    function in the compilation cache (compiling is most of the time here)."""
     import subprocess
     import sys
 
-    argv = BASE + VARY + ["--n", "8"]  # 2 chunks of 4
+    argv = BASE + VARY + ["--n", "8", "--workers", "2"]  # 2 chunks of 4
+
+    def start(out):
+        return subprocess.Popen([sys.executable, "-m", "ddts_jax", *argv, "--out", str(out)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
     ref = tmp_path / "ref.parquet"
-    assert main(argv + ["--out", str(ref)]) == 0
+    lone = start(ref)
+    assert lone.wait(timeout=600) == 0, lone.communicate()[1]
     outs = [tmp_path / f"out{i}.parquet" for i in range(2)]
-    procs = [subprocess.Popen([sys.executable, "-m", "ddts_jax", *argv, "--workers", "2",
-                               "--out", str(out)], stdout=subprocess.DEVNULL,
-                              stderr=subprocess.PIPE, text=True)
-             for out in outs]  # fmt: skip
+    procs = [start(out) for out in outs]
     try:
         errs = [p.communicate(timeout=600)[1] for p in procs]
     finally:
