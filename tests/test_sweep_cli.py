@@ -188,6 +188,36 @@ def test_resume_after_kill_9_gives_the_identical_file(tmp_path, capsys):
     assert "already holds this sweep: nothing to compute" in capsys.readouterr().err
 
 
+def test_two_concurrent_sweeps_give_the_rows_of_a_lone_sweep(tmp_path):
+    """Issue 19, item 7: two `ddts sweep --workers 2` started at once (separate processes,
+    four workers on this machine's cores: each worker claims a core no other holds, or
+    runs unpinned) both end with the file of a lone sweep, byte for byte.  The lone sweep
+    runs first, with the same workers, so that the concurrent ones find its compiled chunk
+    function in the compilation cache (compiling is most of the time here)."""
+    import subprocess
+    import sys
+
+    argv = BASE + VARY + ["--n", "8", "--workers", "2"]  # 2 chunks of 4
+
+    def start(out):
+        return subprocess.Popen([sys.executable, "-m", "ddts_jax", *argv, "--out", str(out)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+    ref = tmp_path / "ref.parquet"
+    lone = start(ref)
+    assert lone.wait(timeout=600) == 0, lone.communicate()[1]
+    outs = [tmp_path / f"out{i}.parquet" for i in range(2)]
+    procs = [start(out) for out in outs]
+    try:
+        errs = [p.communicate(timeout=600)[1] for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    assert [p.returncode for p in procs] == [0, 0], errs
+    for out in outs:
+        assert out.read_bytes() == ref.read_bytes()
+
+
 def test_ctrl_c_says_what_is_kept_and_how_to_resume(tmp_path):
     """SIGINT (Ctrl-C) to a running `ddts sweep`: exit 130 and one line saying how many
     chunks are kept and that the same command resumes."""

@@ -25,6 +25,14 @@ ENGINES = ("local", "dask")
 SCHEDULER_TIMEOUT = 5.0  # s to reach an existing Dask scheduler
 
 
+def dask_worker_env(workers: int) -> dict[str, str]:
+    """The environment of a `LocalCluster`'s worker processes (ddts_jax's own:
+    `_workers.own_process_environment`): the project's flags ahead of the user's
+    `XLA_FLAGS`, one XLA thread per process when several share the cores
+    (`WORKER_XLA_FLAGS`); this process's environment is not changed."""
+    return own_process_environment(WORKER_XLA_FLAGS if workers > 1 else "")
+
+
 def _cache_dir() -> str | None:
     """The compilation cache folder the workers share: this process's, when it has one
     (`_cache.py`: the library does not turn the cache on by itself)."""
@@ -125,7 +133,7 @@ class Dask:
             self.cluster = LocalCluster(
                 n_workers=self.workers, threads_per_worker=1, processes=True,
                 dashboard_address=None, silence_logs=logging.ERROR,
-                env=own_process_environment(WORKER_XLA_FLAGS if self.workers > 1 else ""),
+                env=dask_worker_env(self.workers),
             )  # fmt: skip
             self.client = Client(self.cluster)
 
