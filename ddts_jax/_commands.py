@@ -141,7 +141,7 @@ class TableCommand(AbstractCommand):
         return pose, jnp.where(inside, rate, 0.0), jnp.where(inside, acc, 0.0)
 
 
-#: `[command] type` -> class.
+#: `[command] type` -> class (the test signals "chirp", "multisine", "random": `_signals.py`).
 COMMAND_TYPES = {
     "sine": SineCommand,
     "constant_velocity": ConstantVelocityCommand,
@@ -151,6 +151,12 @@ COMMAND_TYPES = {
 
 
 def command_type_name(command: AbstractCommand) -> str:
+    from ._signals import ChirpCommand, SumOfSinesCommand
+
+    if isinstance(command, ChirpCommand):
+        return "chirp"
+    if isinstance(command, SumOfSinesCommand) and command.signal_type in ("multisine", "random"):
+        return command.signal_type
     for name, cls in COMMAND_TYPES.items():
         if isinstance(command, cls):
             return name

@@ -17,6 +17,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from . import _signal_schema as _sig
 from ._errors import ParameterError
 
 
@@ -120,9 +121,10 @@ X0_KEYS = ("x_I0", "y_I0", "z_I0", "theta_0", "psi_0", "phi_0")
 DELTA_KEYS = tuple(f"delta_{n}" for n in POSE_NAMES)
 RATE_KEYS = ("delta_xdot_I", "delta_ydot_I", "delta_zdot_I",
              "delta_thetadot", "delta_psidot", "delta_phidot")  # fmt: skip
-COMMAND_TYPES = ("sine", "constant_velocity", "static", "table")
+COMMAND_TYPES = ("sine", "constant_velocity", "static", "table", *_sig.SIGNAL_TYPES)
 COMMAND_KEYS: dict[str, Key] = {
-    "type": Key("-", 'one of "sine" (eq 15), "constant_velocity" (eq 16), "static", "table"'),
+    "type": Key("-", 'one of "sine" (eq 15), "constant_velocity" (eq 16), "static", "table", '
+                     '"chirp", "multisine", "random" (test signals, _signal_schema.py)'),
     "omega_c": Key("rad/s", "sine command frequency"),
     "file": Key("-", "table: CSV pose history (t, x_I, ..., phi), relative to the file"),
     **{k: Key(u, f"initial (centre) {n} of the table c.g.")
@@ -130,12 +132,14 @@ COMMAND_KEYS: dict[str, Key] = {
     **{k: Key(u, f"sine amplitude of {n}") for k, n, u in zip(DELTA_KEYS, POSE_NAMES, POSE_UNITS)},
     **{k: Key(f"{u}/s", f"constant-velocity rate of {n}")
        for k, n, u in zip(RATE_KEYS, POSE_NAMES, POSE_UNITS)},
+    **{k: Key(*spec) for k, spec in _sig.SIGNAL_KEYS.items()},
 }  # fmt: skip
 REQUIRED = {
     "sine": ("omega_c", *X0_KEYS, *DELTA_KEYS),
     "constant_velocity": (*X0_KEYS, *RATE_KEYS),
     "static": X0_KEYS,
     "table": ("file",),
+    **{k: (*X0_KEYS, *keys) for k, keys in _sig.SIGNAL_REQUIRED.items()},
 }
 EXTERNAL_KEYS: dict[str, Key] = {
     "F_ext": Key("N", "amplitude of the sinusoidal external force, table axes at the c.g.", (3,)),
@@ -383,6 +387,7 @@ class CheckedCommand(NamedTuple):
     M_ext: list[float]
     omega_F: float
     table: tuple[np.ndarray, np.ndarray] | None
+    signal: dict[str, Any] | None = None  # a test signal's values (`_signal_schema`)
 
 
 def check_command_dict(
@@ -414,7 +419,9 @@ def check_command_dict(
         if key not in cmd:
             raise ParameterError(source, f"command.{key}", None,
                                  f"missing key (needed by type {kind!r})")  # fmt: skip
-    num = {k: _number(source, f"command.{k}", cmd[k]) for k in cmd if k not in ("type", "file")}
+    num = {k: _number(source, f"command.{k}", cmd[k]) for k in cmd
+           if k not in ("type", "file", *_sig.STRING_CHOICES)}  # fmt: skip
+    signal = _sig.check_signal(source, kind, cmd, num) if kind in _sig.SIGNAL_TYPES else None
     if "omega_c" in num and num["omega_c"] < 0:
         raise ParameterError(source, "command.omega_c", num["omega_c"],
                              "frequency must not be negative")  # fmt: skip
@@ -436,7 +443,7 @@ def check_command_dict(
         if not isinstance(file, str):
             raise ParameterError(source, "command.file", file, "expected a file name")
         table = read_pose_table(Path(base_dir) / file)
-    return CheckedCommand(kind, num, F_ext, M_ext, omega_F, table)
+    return CheckedCommand(kind, num, F_ext, M_ext, omega_F, table, signal)
 
 
 def check_command_file(path: str | os.PathLike) -> CheckedCommand:

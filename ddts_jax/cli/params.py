@@ -1,5 +1,6 @@
 """`ddts params`: list every key of the parameter and command files (unit, value, meaning),
-and write the embedded reference files to edit.  Needs no JAX."""
+and write the embedded reference files to edit.  Needs no JAX (except to report the lines
+and crest factor of a multisine or random command file)."""
 
 from __future__ import annotations
 
@@ -75,6 +76,10 @@ def _rows(args: argparse.Namespace):
         rows = [(f"command.{k}", values.get(k), spec) for k, spec in _schema.COMMAND_KEYS.items()]
         rows += [(f"external.{k}", values.get(f"external.{k}"), spec)
                  for k, spec in _schema.EXTERNAL_KEYS.items()]  # fmt: skip
+        if checked.kind in ("multisine", "random"):  # its lines, RMS and crest factor
+            from ..io import load_command
+
+            rows.append(("# signal", load_command(path).describe(), _schema.Key("", "")))
         return path, rows
     path = args.params or data / "ddts_reference.toml"
     values = _schema.check_params_file(path)
@@ -107,6 +112,9 @@ def _run(args: argparse.Namespace) -> int:
     width = max(len(r[0]) for r in rows)
     print(f"{'key':<{width}}  {'value':>22}  {'unit':<10}  meaning")
     for key, value, spec in rows:
+        if key == "# signal":
+            print(f"# {value}")
+            continue
         shown = "(not given)" if value is None else _format(value)
         print(f"{key:<{width}}  {shown:>22}  {spec.unit:<10}  {spec.meaning}")
     return EXIT_OK

@@ -73,6 +73,10 @@ def command_from_dict(
     f = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
     external = ExternalLoad(F_ext=f(c.F_ext), M_ext=f(c.M_ext), omega_F=f(c.omega_F))
     num = c.numbers
+    if c.signal is not None:
+        from .._signals import signal_from_values
+
+        return signal_from_values(c.kind, f([num[k] for k in X0_KEYS]), c.signal, external)
     if c.kind == "table":
         return TableCommand.from_samples(*c.table, external)
     x0 = f([num[k] for k in X0_KEYS])
@@ -106,6 +110,11 @@ def command_to_dict(command: AbstractCommand, table_file: str | None = None) -> 
         if table_file is None:
             raise ValueError("saving a table command needs the name of its CSV file")
         out["file"] = table_file
+    elif kind in ("chirp", "multisine", "random"):
+        from .._signals import signal_to_values
+
+        out.update(dict(zip(X0_KEYS, tolist(command.x0))))
+        out.update(signal_to_values(command))
     else:
         out.update(dict(zip(X0_KEYS, tolist(command.x0))))
         if kind == "sine":
