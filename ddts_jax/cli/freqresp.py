@@ -50,6 +50,22 @@ linear transfer function, independent of --n (the plotted linear curve is drawn 
 grid too); dwell: interpolated between the two dwell frequencies around the crossing (the
 line and the plot say so; the CSV holds the dwell frequencies only).
 
+From logs (--from-log FILE, repeatable; --log is the same): the H1 estimate of the
+commanded pose -> table pose (and, with l_p_1 ... l_p_6 in the logs, commanded leg length
+l_c -> leg length l_p) responses, H1 = Syx Sxx^-1 over the excited command axes (Welch
+averages by scipy.signal.csd, --window, --segment, --overlap; several logs averaged
+together), with the multiple coherence of each output; beside the linear model at the mean
+commanded pose of the first log (--params; --no-friction-band for F_f = 0).  Logs: the
+'ddts simulate' output and every format 'ddts identify' reads (--map OLD=NEW renames
+channels); they need the command columns cmd_x_I ... cmd_phi and the pose x_I ... phi.
+Excite the axes with 'random' (uncorrelated axes) or one axis per log for the full matrix.
+  --out frf.csv    long format: group (pose or legs), frequency_hz, output, input, re, im,
+                   gain_db, phase_deg, coherence, model_gain_db, model_phase_deg
+  --plot FILE      diagonal terms (pose), gain / phase / coherence, low coherence shaded
+  --plot-legs FILE the same for the legs
+Printed: per diagonal term, the largest gain and phase difference to the model where the
+coherence exceeds --coherence (default 0.95).
+
 exit status: 0 success; 1 a dwell simulation failed; 2 bad input
 """
 
@@ -60,9 +76,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         command_help="command file: its pose at t = 0 is the centre of the sine "
         "(default: the embedded sine command)",
     )
-    p.add_argument("--axis", required=True, metavar="AXIS",
+    p.add_argument("--axis", metavar="AXIS",
                    help="commanded axis: " + ", ".join(AXES))  # fmt: skip
-    p.add_argument("--amplitude", required=True, metavar="A", type=positive_float("m or rad"),
+    p.add_argument("--amplitude", metavar="A", type=positive_float("m or rad"),
                    help="sine amplitude, m (x_I, y_I, z_I) or rad (theta, psi, phi)")  # fmt: skip
     p.add_argument("--fmin", metavar="HZ", type=positive_float("Hz"), default=0.5,
                    help="lowest frequency, Hz (default 0.5)")  # fmt: skip
@@ -78,9 +94,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write the response table (CSV; default: none)")
     p.add_argument("--plot", metavar="FILE", type=Path, default=None,
                    help="Bode plot (.png, .pdf or .svg; default: none)")
+    g = p.add_argument_group("frequency response from logs (H1)")
+    g.add_argument("--from-log", "--log", dest="from_log", metavar="LOG", type=Path,
+                   action="append", default=None,
+                   help="estimate from this log (repeat for several); --axis, --amplitude "
+                        "and the sine options are then not used")  # fmt: skip
+    g.add_argument("--window", default="hann", metavar="NAME",
+                   help="Welch window (scipy.signal.get_window name; default hann)")
+    g.add_argument("--segment", metavar="S", type=positive_float("s"), default=None,
+                   help="Welch segment length, s (default: shortest log / 10); the "
+                        "frequency resolution is 1/segment")  # fmt: skip
+    g.add_argument("--overlap", metavar="FRAC", type=float, default=0.75,
+                   help="segment overlap, fraction in [0, 1) (default 0.75)")
+    g.add_argument("--skip", metavar="S", type=float, default=0.0,
+                   help="seconds left out at each log's start (default 0)")
+    g.add_argument("--coherence", metavar="C", type=float, default=0.95,
+                   help="coherence threshold for the shading and the comparison (default 0.95)")
+    g.add_argument("--map", metavar="OLD=NEW", action="append", default=None,
+                   help="rename a log channel (repeatable)")
+    g.add_argument("--plot-legs", metavar="FILE", type=Path, default=None,
+                   help="leg FRF figure (.png, .pdf or .svg; default: none)")
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.from_log:
+        from ._freqresp_logs import run_from_logs
+
+        return run_from_logs(args)
+    for flag, value in (("--axis", args.axis), ("--amplitude", args.amplitude)):
+        if value is None:
+            raise BadInput(f"the following argument is required: {flag} (or --from-log LOG)")
     if args.axis not in AXES:
         raise BadInput(f"--axis: unknown axis {args.axis!r}; use one of {', '.join(AXES)}")
     if not args.fmin < args.fmax:

@@ -60,7 +60,21 @@ constant friction force).
 pose, states = deviations from the equilibrium), B0, B1, B2 (xdot = A x + B0 u + B1 u' +
 B2 u''), x_eq, state_names, input_names, output_names.
 
-exit status: 0 success; 2 bad input (files, arguments, a commanded pose outside the stroke)
+--margins: the stability margins of each actuator's servo loop broken at the valve command
+(the lead-lag output e_i that drives the valve), from the same exact linearisation, for two
+loops per actuator: "alone" (the other five loops broken too) and "others_closed" (the
+other five servos working): gain margin (factor and dB, at the phase crossover, Hz), phase
+margin (deg, at the gain crossover, Hz) and delay margin (phase margin / crossover angular
+frequency, s).  Crossings found by python-control's stability_margins on the exact loop
+transfer on a dense grid, refined by root finding on it.  Needs the optional package
+'control' (pip install 'ddts-jax[control]').
+  --margins-out FILE.csv  the margins table (columns actuator, loop, gain_margin,
+                          gain_margin_db, phase_crossover_hz, phase_margin_deg,
+                          gain_crossover_hz, delay_margin_s)
+  --margins-plot FILE     Bode plot of the loop transfers with the margins marked
+
+exit status: 0 success; 2 bad input (files, arguments, a commanded pose outside the stroke,
+'control' missing for --margins)
 """
 
 
@@ -81,6 +95,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "frequency (default: none)")  # fmt: skip
     p.add_argument("--export", metavar="FILE.mat", type=Path, default=None,
                    help="write the linear model (MATLAB .mat; default: none)")  # fmt: skip
+    p.add_argument("--margins", action="store_true",
+                   help="print the gain, phase and delay margins of the servo loops broken "
+                        "at the valve command (needs 'control')")  # fmt: skip
+    p.add_argument("--margins-out", metavar="FILE.csv", type=Path, default=None,
+                   help="write the margins table (CSV; implies --margins)")
+    p.add_argument("--margins-plot", metavar="FILE", type=Path, default=None,
+                   help="Bode plot of the loop transfers, margins marked (implies --margins)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -88,9 +109,18 @@ def run(args: argparse.Namespace) -> int:
         raise BadInput(f"--t0: must be a finite number of seconds, got {args.t0}")
     for path, what, suf in ((args.out, "output file", (".csv",)),
                             (args.plot, "plot file", PLOT_SUFFIXES),
-                            (args.export, "export file", (".mat",))):  # fmt: skip
+                            (args.export, "export file", (".mat",)),
+                            (args.margins_out, "margins file", (".csv",)),
+                            (args.margins_plot, "plot file", PLOT_SUFFIXES)):  # fmt: skip
         if path is not None:
             check_output_path(path, what, suf)
+    margins = args.margins or args.margins_out is not None or args.margins_plot is not None
+    if margins:
+        try:
+            import control  # noqa: F401
+        except ImportError:
+            raise BadInput("--margins needs the optional package 'control' (python-control): "
+                           "pip install 'ddts-jax[control]'") from None
     check_params_command(args)
     from ..analysis import MODE_COLUMNS, linearize, modes
     from ..analysis._linearize import stroke_violation
@@ -123,8 +153,34 @@ def run(args: argparse.Namespace) -> int:
         buf = io.BytesIO()
         savemat(buf, model.mat_dict())
         files.append((args.export, bytes_writer(buf.getvalue())))
+    if margins:
+        files += _margins(args, params, command)
     write_outputs(files)
     return EXIT_OK
+
+
+def _margins(args, params, command) -> list:
+    from ..analysis._margins import MARGIN_COLUMNS, loop_margins
+
+    say("loop margins: the six servo loops broken at the valve command ...")
+    rows, loops = loop_margins(params, command, args.t0,
+                               friction_band=not args.no_friction_band)  # fmt: skip
+    print("ddts: servo loops broken at the valve command (alone: the other loops broken "
+          "too; others_closed: the other five closed)")
+    print(f"  {'act':>3} {'loop':<14} {'GM [-]':>8} {'GM [dB]':>8} {'at [Hz]':>8} "
+          f"{'PM [deg]':>9} {'at [Hz]':>8} {'delay [ms]':>10}")
+    for r in rows:
+        print(f"  {r.actuator:>3} {r.loop:<14} {r.gain_margin:8.3f} {r.gain_margin_db:8.2f} "
+              f"{r.phase_crossover_hz:8.3f} {r.phase_margin_deg:9.2f} "
+              f"{r.gain_crossover_hz:8.3f} {1e3 * r.delay_margin_s:10.2f}")
+    files = []
+    if args.margins_out is not None:
+        files.append((args.margins_out, csv_writer(MARGIN_COLUMNS, [list(r) for r in rows])))
+    if args.margins_plot is not None:
+        from ..analysis._rig_plots import plot_margins
+
+        files.append((args.margins_plot, figure_writer(plot_margins(loops, rows))))
+    return files
 
 
 SUBCOMMAND = Subcommand(
