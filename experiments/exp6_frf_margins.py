@@ -7,8 +7,8 @@ The model stands in for the rig (issue 23 items 1-3):
   `ddts simulate` CSV; the H1 estimate of the 6 x 6 commanded pose -> pose matrix
   (`analysis.frf_from_logs`, Hann window, Welch) for several segment lengths, each diagonal
   term compared with the linear model's FRF where the multiple coherence exceeds 0.95;
-* the same signal on the reference facility with its coulomb band (F_f = 2000 N, v_bw
-  0.025 m/s), compared with the linear model with the band (viscous F_f / v_bw at rest) and
+* the same signal on the reference facility with its coulomb band (F_f = 400 N, v_bw
+  0.005 m/s), compared with the linear model with the band (viscous F_f / v_bw at rest) and
   without it (F_f = 0);
 * the loop margins of the six servo loops broken at the valve command (`analysis.loop_margins`).
 
@@ -104,8 +104,9 @@ def main() -> None:
         if seg == 6.0:
             fd = dense_grid(0.3, est.frequency_hz.max())
             Gd = fl.select(fl.model_frf(nof, X0, fd, "pose"), est)
-            save_fig(plot_frf(est, fd, Gd, title=f"{args.duration:g} s random log, F_f = 0: "
-                                                 "commanded pose -> pose"),
+            save_fig(plot_frf(est, [(fd, Gd, "linear model (F_f = 0)")],
+                              title=f"{args.duration:g} s random log, F_f = 0: "
+                                    "commanded pose -> pose"),
                      "exp6_frf_random.png", "frf_random.png")  # fmt: skip
 
     # 2. with the coulomb band
@@ -118,8 +119,11 @@ def main() -> None:
                      "model_without_band": rows_noband}  # fmt: skip
     fd = dense_grid(0.3, est.frequency_hz.max())
     Gd = fl.select(fl.model_frf(ref, X0, fd, "pose"), est)
-    save_fig(plot_frf(est, fd, Gd, title=f"{args.duration:g} s random log with the coulomb "
-                                         "band (F_f = 2000 N), model with the band linearised"),
+    Gn = fl.select(fl.model_frf(ref, X0, fd, "pose", friction_band=False), est)
+    models = [(fd, Gd, "linear model, band linearised (viscous F_f/v_bw)"),
+              (fd, Gn, "linear model, F_f = 0")]
+    save_fig(plot_frf(est, models, title=f"{args.duration:g} s random log with the coulomb "
+                                         "band (F_f = 400 N, v_bw = 0.005 m/s)"),
              "exp6_frf_coulomb.png", "frf_coulomb.png")  # fmt: skip
 
     # 3. loop margins

@@ -127,8 +127,8 @@ def _check_against_model(est, params, band, dB=0.5, deg=3.0, threshold=0.95):
 
 def test_chirp_and_multisine_match_the_linear_model(nofriction, tmp_path):
     """One axis each, F_f = 0: a log chirp 1-30 Hz (whole-record ratio, boxcar) and a
-    Schroeder multisine 1-30 Hz, df 0.5 Hz (one period per segment, boxcar, the first two
-    periods skipped) give the linear model's FRF within 0.5 dB and 3 degrees in their bands."""
+    Schroeder multisine 1-30 Hz, df 0.5 Hz (one 2 s period per segment, boxcar, the first
+    two seconds skipped) give the linear model's FRF within 0.5 dB and 3 degrees in their bands."""
     chirp = sig.chirp(X0, [1e-3, 0, 0, 0, 0, 0], 1.0, 30.0, 6.0, taper=0.5, sweep="log")
     p = _simulated_log(nofriction, chirp, 7.0, tmp_path / "chirp.csv")
     est = fl.frf_from_logs(p, nofriction, window="boxcar", segment=7.0, overlap=0.0)["pose"]
@@ -136,10 +136,12 @@ def test_chirp_and_multisine_match_the_linear_model(nofriction, tmp_path):
     # inside the sweep, away from the tapered ends (1-1.7 Hz and 24-30 Hz are swept
     # while the amplitude fades)
     _check_against_model(est, nofriction, (2.0, 20.0))
-    ms = sig.multisine(X0, [0, 1e-3, 0, 0, 0, 0], 1.0, 30.0, 0.5, 6.0, taper=0.25)
+    # (the signal runs on past the log's end: its fade-out would break the periodicity)
+    ms = sig.multisine(X0, [0, 1e-3, 0, 0, 0, 0], 1.0, 30.0, 0.5, 8.0, taper=0.25)
     p = _simulated_log(nofriction, ms, 6.0, tmp_path / "ms.csv")
     est = fl.frf_from_logs(p, nofriction, window="boxcar", segment=2.0, overlap=0.0,
                            skip=2.0)["pose"]
+    assert est.n_averages == 2
     assert np.allclose(est.frequency_hz[est.coherence[:, 1] > 0], np.arange(2, 61) * 0.5)
     _check_against_model(est, nofriction, (1.0, 30.0))
 

@@ -20,12 +20,11 @@ def _unit(name: str) -> str:
     return "rad" if base in ("theta", "psi", "phi") else "m"
 
 
-def plot_frf(est, model_f=None, model_H=None, *, threshold: float = 0.95,
-             title: str = "") -> Figure:  # fmt: skip
+def plot_frf(est, models=(), *, threshold: float = 0.95, title: str = "") -> Figure:
     """Gain, phase and coherence of each excited input's own output (the diagonal terms):
-    the H1 estimate (dots) beside the linear model (line, on `model_f`, `model_H` of shape
-    (nf, ny, nu) for the estimate's inputs); frequencies where the coherence is below
-    `threshold` (or not excited) shaded grey in every panel."""
+    the H1 estimate (dots) beside linear models (lines; `models`: (frequencies, H of shape
+    (nf, ny, nu) for the estimate's inputs, label) each); frequencies where the coherence
+    is below `threshold` (or not excited) shaded grey in every panel."""
     diag = est.diagonal()
     n = len(diag)
     fig = _fig(max(4.0, 3.1 * n), 7.6)
@@ -44,11 +43,12 @@ def plot_frf(est, model_f=None, model_H=None, *, threshold: float = 0.95,
         with np.errstate(divide="ignore", invalid="ignore"):
             ag.semilogx(fk, 20 * np.log10(np.abs(h)), ".", ms=4, color="C0", label="H1 (log)")
             ap.semilogx(fk, np.degrees(np.angle(h)), ".", ms=4, color="C0")
-        if model_H is not None:
-            g = model_H[:, i, j]
-            ag.semilogx(model_f, 20 * np.log10(np.abs(g)), "-", color="C3", lw=1.2,
-                        label="linear model")  # fmt: skip
-            ap.semilogx(model_f, np.degrees(np.angle(g)), "-", color="C3", lw=1.2)
+        for (mf, mH, label), color in zip(models, ("C3", "C1", "C4")):
+            vis = (mf >= fmin) & (mf <= fmax)
+            g = mH[vis, i, j]
+            ag.semilogx(mf[vis], 20 * np.log10(np.abs(g)), "-", color=color, lw=1.2,
+                        label=label)  # fmt: skip
+            ap.semilogx(mf[vis], np.degrees(np.angle(g)), "-", color=color, lw=1.2)
         ac.semilogx(fk, coh, "-", color="C2", lw=1.2)
         ac.axhline(threshold, color="k", ls=":", lw=0.8)
         low = coh < threshold
@@ -108,7 +108,7 @@ def plot_margins(loops, rows, *, fmin: float = 0.1, fmax: float = 300.0) -> Figu
             ag.plot([fp, fp], [-first.gain_margin_db, 0.0], "-", color="k", lw=2.5)
             ap.plot(fp, -180.0, "o", color="k", ms=6, zorder=5)
             ag.annotate(f"GM {first.gain_margin_db:.1f} dB ({first.gain_margin:.3g}x)\n"
-                        f"at {fp:.3g} Hz", (fp, -first.gain_margin_db / 2), xytext=(-110, 0),
+                        f"at {fp:.3g} Hz", (fp, -first.gain_margin_db / 2), xytext=(8, 0),
                         textcoords="offset points", fontsize=8)  # fmt: skip
         ag.axhline(0.0, color="k", ls=":", lw=0.8)
         ap.axhline(-180.0, color="k", ls=":", lw=0.8)

@@ -84,7 +84,9 @@ def run_from_logs(args: argparse.Namespace) -> int:
         Gd = sel(model_frf(params, pose, fd, g), e)
         title = ("Commanded pose -> table pose" if g == "pose"
                  else "Commanded leg length -> leg length")  # fmt: skip
-        files.append((path, figure_writer(plot_frf(e, fd, Gd, threshold=args.coherence,
-                                                   title=title))))  # fmt: skip
+        band = "F_f = 0" if args.no_friction_band else "coulomb band linearised"
+        fig = plot_frf(e, [(fd, Gd, f"linear model ({band})")], threshold=args.coherence,
+                       title=title)  # fmt: skip
+        files.append((path, figure_writer(fig)))
     write_outputs(files)
     return EXIT_OK
