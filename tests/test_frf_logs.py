@@ -171,3 +171,29 @@ def test_random_log_h1_matches_the_linear_model(nofriction, tmp_path, capsys):
     assert lines[0] == ",".join(fl.FRF_COLUMNS)
     assert len(lines) - 1 == 2 * 36 * est["pose"].frequency_hz.size
     assert fig.stat().st_size > 20000
+
+
+def test_freqresp_from_log_cli_writes_table_and_figure(tmp_path, capsys):
+    fs, n = 100.0, 6000
+    rng = np.random.RandomState(1)
+    b, a = sps.butter(4, [1.0, 20.0], btype="band", fs=fs)
+    u = np.zeros((n, 6))
+    u[:, 0] = 1e-3 * sps.lfilter(b, a, rng.standard_normal(n))
+    path = tmp_path / "one.csv"
+    _synthetic_log(path, u, fs, {(0, 0): SYS[(0, 0)]})
+    from ddts_jax.cli import main
+
+    out, fig = tmp_path / "frf.csv", tmp_path / "frf.png"
+    argv = ["freqresp", "--log", str(path), "--segment", "5", "--window", "hamming",
+            "--out", str(out), "--plot", str(fig)]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "x_I / cmd_x_I" in text and "1 excited input(s)" in text
+    lines = out.read_text().splitlines()
+    assert lines[0] == ",".join(fl.FRF_COLUMNS) and len(lines) == 1 + 6 * 251
+    assert fig.stat().st_size > 10000
+    # no leg lengths in this log: --plot-legs is bad input; a bad window too
+    assert main(argv + ["--plot-legs", str(tmp_path / "legs.png")]) == 2
+    assert "l_p_1" in capsys.readouterr().err
+    assert main(["freqresp", "--log", str(path), "--window", "nonsense"]) == 2
+    assert "--window" in capsys.readouterr().err

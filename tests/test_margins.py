@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 import ddts_jax
-from ddts_jax._state import LAYOUT
 from ddts_jax.analysis._margins import margins_of, valve_loops
 
 control = pytest.importorskip("control")

@@ -42,7 +42,7 @@ def test_rate_and_acceleration_are_the_derivatives_of_the_pose(tmp_path):
         traj = jax.jit(jax.vmap(c.trajectory))
         pose, rate, acc = traj(ts)
         d_pose = jax.vmap(jax.jacfwd(c.pose))(ts)
-        d_rate = jax.vmap(jax.jacfwd(lambda t: c.trajectory(t)[1]))(ts)
+        d_rate = jax.vmap(jax.jacfwd(lambda t, c=c: c.trajectory(t)[1]))(ts)
         scale_r, scale_a = np.abs(rate).max() + 1e-30, np.abs(acc).max() + 1e-30
         assert np.abs(rate - d_pose).max() < 1e-9 * scale_r, name
         assert np.abs(acc - d_rate).max() < 1e-9 * scale_a, name

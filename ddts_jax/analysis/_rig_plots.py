@@ -68,7 +68,8 @@ def plot_frf(est, models=(), *, threshold: float = 0.95, title: str = "") -> Fig
         ac.set_ylabel("coherence [-]")
         ac.set_ylim(0, 1.05)
         ac.set_xlabel("frequency [Hz]")
-    axs[0, 0].legend(fontsize=8, loc="lower left")
+    fig.legend(*axs[0, 0].get_legend_handles_labels(), loc="outside lower center",
+               ncols=3, fontsize=8)  # fmt: skip
     what = "multiple coherence" if len(est.inputs) > 1 else "coherence"
     fig.suptitle((title or "Frequency response from logs") +
                  f"\nH1, {est.window} window, {est.segment_s:.3g} s segments, "

@@ -37,8 +37,14 @@ def run_from_logs(args: argparse.Namespace) -> int:
         raise BadInput(f"--window {args.window}: {err}") from None
     check_params_command(args)
     start_library()
-    from ..analysis._frf_logs import centre_pose, compare, frf_from_logs, frf_rows, model_frf
-    from ..analysis._frf_logs import select
+    from ..analysis._frf_logs import (
+        centre_pose,
+        compare,
+        frf_from_logs,
+        frf_rows,
+        model_frf,
+        select,
+    )
     from ..analysis._linearize import without_friction_band
     from ..identify._logs import parse_channel_map
     from ..io import load_params
