@@ -77,9 +77,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(default: the embedded sine command)",
     )
     p.add_argument("--axis", metavar="AXIS",
-                   help="commanded axis: " + ", ".join(AXES))  # fmt: skip
+                   help="commanded axis: " + ", ".join(AXES) +
+                        " (no default; required unless --from-log)")  # fmt: skip
     p.add_argument("--amplitude", metavar="A", type=positive_float("m or rad"),
-                   help="sine amplitude, m (x_I, y_I, z_I) or rad (theta, psi, phi)")  # fmt: skip
+                   help="sine amplitude, m (x_I, y_I, z_I) or rad (theta, psi, phi) (no "
+                        "default; required unless --from-log)")  # fmt: skip
     p.add_argument("--fmin", metavar="HZ", type=positive_float("Hz"), default=0.5,
                    help="lowest frequency, Hz (default 0.5)")  # fmt: skip
     p.add_argument("--fmax", metavar="HZ", type=positive_float("Hz"), default=50.0,
@@ -98,7 +100,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--from-log", "--log", dest="from_log", metavar="LOG", type=Path,
                    action="append", default=None,
                    help="estimate from this log (repeat for several); --axis, --amplitude "
-                        "and the sine options are then not used")  # fmt: skip
+                        "and the sine options are then not used (default: none, a sine "
+                        "response of the model)")  # fmt: skip
     g.add_argument("--window", default="hann", metavar="NAME",
                    help="Welch window (scipy.signal.get_window name; default hann)")
     g.add_argument("--segment", metavar="S", type=positive_float("s"), default=None,
@@ -111,7 +114,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--coherence", metavar="C", type=float, default=0.95,
                    help="coherence threshold for the shading and the comparison (default 0.95)")
     g.add_argument("--map", metavar="OLD=NEW", action="append", default=None,
-                   help="rename a log channel (repeatable)")
+                   help="rename a log channel (repeatable; default: none)")
     g.add_argument("--plot-legs", metavar="FILE", type=Path, default=None,
                    help="leg FRF figure (.png, .pdf or .svg; default: none)")
 

@@ -99,9 +99,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="print the gain, phase and delay margins of the servo loops broken "
                         "at the valve command (needs 'control')")  # fmt: skip
     p.add_argument("--margins-out", metavar="FILE.csv", type=Path, default=None,
-                   help="write the margins table (CSV; implies --margins)")
+                   help="write the margins table (CSV; implies --margins; default: none)")
     p.add_argument("--margins-plot", metavar="FILE", type=Path, default=None,
-                   help="Bode plot of the loop transfers, margins marked (implies --margins)")
+                   help="Bode plot of the loop transfers, margins marked (implies --margins; "
+                        "default: none)")
 
 
 def run(args: argparse.Namespace) -> int:
