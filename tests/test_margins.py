@@ -80,8 +80,8 @@ def test_margins_agree_with_python_control(loops, kind):
     m = margins_of(loops, 3, kind)
     sys = loops.to_control(3, kind)
     w = 2 * np.pi * np.geomspace(1e-2, 1e3, 6000)
-    resp = control.frequency_response(sys, w)
-    mag, phase = np.abs(resp.fresp[0, 0]), np.degrees(np.unwrap(np.angle(resp.fresp[0, 0])))
+    h = np.asarray(sys(1j * w)).ravel()  # python-control evaluates its state space
+    mag, phase = np.abs(h), np.degrees(np.unwrap(np.angle(h)))
     gm, pm, _, wpc, wgc, _ = control.stability_margins((mag, phase, w))
     assert np.isclose(m.gain_margin, gm, rtol=2e-3)
     assert np.isclose(m.phase_margin_deg, pm, rtol=2e-3)
