@@ -52,7 +52,7 @@ class FRFEstimate(NamedTuple):
     coherence: np.ndarray
     inputs: tuple[str, ...]
     outputs: tuple[str, ...]
-    n_averages: int
+    n_averages: int  # Welch segments averaged (overlapping: not independent)
     segment_s: float
     window: str
     sources: tuple[str, ...]

@@ -73,7 +73,7 @@ def plot_frf(est, models=(), *, threshold: float = 0.95, title: str = "") -> Fig
     what = "multiple coherence" if len(est.inputs) > 1 else "coherence"
     fig.suptitle((title or "Frequency response from logs") +
                  f"\nH1, {est.window} window, {est.segment_s:.3g} s segments, "
-                 f"{est.n_averages} averages; grey: {what} below {threshold:g} "
+                 f"{est.n_averages} segments averaged; grey: {what} below {threshold:g} "
                  "or not excited", fontsize=10)  # fmt: skip
     return fig
 

@@ -66,7 +66,7 @@ def run_from_logs(args: argparse.Namespace) -> int:
     for g, e in est.items():
         Gm = select(np.concatenate([G[g][:1] * np.nan, G[g]]), e)  # no model at 0 Hz
         print(f"ddts: {g}: {len(e.inputs)} excited input(s) ({', '.join(e.inputs)}), "
-              f"{e.n_averages} averages of {e.segment_s:.4g} s, resolution "
+              f"{e.n_averages} segments of {e.segment_s:.4g} s averaged, resolution "
               f"{1 / e.segment_s:.4g} Hz")  # fmt: skip
         for out, inp, dg, dp, n in compare(e, Gm, args.coherence):
             print(f"ddts:   {out} / {inp}: coherence > {args.coherence:g} at {n} frequencies; "
