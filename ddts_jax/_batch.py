@@ -36,12 +36,15 @@ from ._params import Params
 from ._simulate import (
     STATS_KEYS,
     Solution,
+    _f64,
     _solution,
     _start,
     _traced,
     channels,
     check_grid,
+    host_solution,
     stroke_margin,
+    trim,
 )
 from ._state import N_STATES, State
 from ._status import Status, from_diffrax
@@ -90,9 +93,9 @@ def _split(tree, B: int, n: int, c: int):
     return jax.tree.map(one, tree)
 
 
-def _one_batch(params, command, cax, Y0, t_start, rel: tuple, options: SolverOptions):
-    """One shared solve of a (c, 91) batch over `t_start + rel`: per-member results."""
-    rel_np = np.asarray(rel)
+def _one_batch(params, command, cax, Y0, t_start, rel, options: SolverOptions, numbers):
+    """One shared solve of a (c, 91) batch over `t_start + rel` (traced, padded; tolerances
+    `numbers`, as `_simulate._segment`): per-member results."""
     scale = state_scale()
 
     def member_field(t, yh, p, c):
@@ -106,22 +109,22 @@ def _one_batch(params, command, cax, Y0, t_start, rel: tuple, options: SolverOpt
         ps, c, ts0 = args
         return jax.vmap(member_field, in_axes=(None, 0, 0, cax))(ts0 + tau, Y, ps, c)
 
-    sol = options.solve(diffrax.ODETerm(field), rel_np, Y0, (params, command, t_start),
-                        norm=_worst_member_rms)  # fmt: skip
+    sol = options.solve(diffrax.ODETerm(field), rel, Y0, (params, command, t_start),
+                        norm=_worst_member_rms, numbers=numbers)  # fmt: skip
     tau_reached = sol.ts[1][-1]  # the segment's end, or where the step budget ran out
     Y_end = sol.ys[1][-1]
     dead_time = Y_end[:, N_STATES]
     failed = dead_time > 0.0
     # relative failure time (negative: failed in an earlier segment)
     tau_death = jnp.where(failed, tau_reached - dead_time, tau_reached)
-    valid = rel_np[None, :] <= tau_death[:, None]  # (c, K+1)
+    valid = rel[None, :] <= tau_death[:, None]  # (c, K+1)
     yh = jnp.where(valid[..., None], jnp.swapaxes(sol.ys[0][:, :, :N_STATES], 0, 1), jnp.nan)
     yh = yh.at[:, 0].set(Y0[:, :N_STATES])
     y_end = from_scaled(Y_end[:, :N_STATES])
     outside = ~(jax.vmap(stroke_margin)(params, y_end) > 0.0)
     status = jnp.where(failed, jnp.where(outside, Status.STROKE, Status.NONFINITE),
                        from_diffrax(sol.result)).astype(jnp.int32)  # fmt: skip
-    t = t_start + rel_np
+    t = t_start + rel
     outputs = jax.vmap(lambda p, c, y, v: channels(p, c, t, y, v), in_axes=(0, cax, 0, 0))(
         params, command, from_scaled(yh), valid)
     c = Y0.shape[0]
@@ -132,8 +135,8 @@ def _one_batch(params, command, cax, Y0, t_start, rel: tuple, options: SolverOpt
     )  # fmt: skip
 
 
-def _batch_segment(params, command, batched_command: bool, Y0, t_start, rel: tuple,
-                   options: SolverOptions):  # fmt: skip
+def _batch_segment(params, command, batched_command: bool, Y0, t_start, rel,
+                   options: SolverOptions, numbers):  # fmt: skip
     """`_one_batch` over the whole batch, in chunks of `options.chunk` one after another
     (lax.map): each chunk's arrays stay in cache, and a stiff or failing member shares its
     small steps with its chunk only."""
@@ -141,14 +144,16 @@ def _batch_segment(params, command, batched_command: bool, Y0, t_start, rel: tup
     B = Y0.shape[0]
     n, c = _chunk_plan(B, options.chunk)
     if n == 1:
-        return _one_batch(params, command, cax, Y0, t_start, rel, options)
+        return _one_batch(params, command, cax, Y0, t_start, rel, options, numbers)
     ps, Ys = _split(params, B, n, c), _split(Y0, B, n, c)
     if batched_command:
         cs = _split(command, B, n, c)
-        out = jax.lax.map(lambda a: _one_batch(a[0], a[1], 0, a[2], t_start, rel, options),
+        out = jax.lax.map(lambda a: _one_batch(a[0], a[1], 0, a[2], t_start, rel, options,
+                                               numbers),
                           (ps, cs, Ys))  # fmt: skip
     else:
-        out = jax.lax.map(lambda a: _one_batch(a[0], command, None, a[1], t_start, rel, options),
+        out = jax.lax.map(lambda a: _one_batch(a[0], command, None, a[1], t_start, rel,
+                                               options, numbers),
                           (ps, Ys))  # fmt: skip
     return jax.tree.map(lambda x: x.reshape((n * c,) + x.shape[2:])[:B], out)
 
@@ -174,13 +179,14 @@ def _finish(seg, status0, t0, t_start, t1):
 
 
 @eqx.filter_jit
-def _batch_whole(params, command, batched_command: bool, y0, t0: float, rel: tuple, options, ts):
-    """Initial states and the whole shared solve: the one compiled computation."""
+def _batch_whole(params, command, batched_command: bool, y0, t0, rel, t1, options, numbers):
+    """Initial states and the whole shared solve: the one compiled computation (`t0`, `t1`,
+    the padded relative grid `rel` and the solver `numbers` traced, as `_simulate_whole`)."""
     Y0, status0 = _batch_start(params, command, batched_command, y0, t0)
-    seg = _batch_segment(params, command, batched_command, Y0, t0, rel, options)
-    status, t_end = _finish(seg, status0, t0, t0, ts[-1])
+    seg = _batch_segment(params, command, batched_command, Y0, t0, rel, options, numbers)
+    status, t_end = _finish(seg, status0, t0, t0, t1)
     B = Y0.shape[0]
-    return _solution(jnp.broadcast_to(ts, (B,) + ts.shape), from_scaled(seg["yh"]),
+    return _solution(jnp.broadcast_to(t0 + rel, (B,) + rel.shape), from_scaled(seg["yh"]),
                      seg["outputs"], seg["valid"], status, t_end, seg["stats"])  # fmt: skip
 
 
@@ -191,16 +197,24 @@ _batch_segment_jit = eqx.filter_jit(_batch_segment)
 def _batch_segments(params, command, batched_command, y0, ts, rate, options) -> Solution:
     """`simulate_batch` with a progress bar (segments, as `simulate`)."""
     t0, t1 = float(ts[0]), float(ts[-1])
-    Y, status0 = _batch_start_jit(params, command, batched_command, y0, t0)
+    structure, numbers = options.split_numbers()
+    Y, status0 = _batch_start_jit(params, command, batched_command, y0, _f64(t0))
     status0 = np.asarray(status0)
     pieces, stats = [], None
     solver_failed = False
     bar = _segments.Bar(t0, t1, "ddts simulate_batch")
+    segments = _segments.n_segments(t0, t1)
+    size = _segments.segment_size(ts, segments)
     try:
-        for k, (a, b) in enumerate(_segments.plan(ts, _segments.n_segments(t0, t1))):
-            rel = _segments.relative_grid(ts, a, b, rate)
+        for k, (a, b) in enumerate(_segments.plan(ts, segments)):
+            rel = _segments.relative_grid(ts, a, b, rate, size)
             seg = jax.device_get(_batch_segment_jit(params, command, batched_command, Y,
-                                                    jnp.asarray(ts[a]), rel, options))  # fmt: skip
+                                                    _f64(ts[a]), _f64(rel), structure,
+                                                    numbers))  # fmt: skip
+            m = b - a + 1  # without the padded samples
+            for key in ("yh", "valid"):
+                seg[key] = seg[key][:, :m]
+            seg["outputs"] = tuple(x[:, :m] for x in seg["outputs"])
             stats = seg["stats"] if stats is None else {
                 key: (stats[key] + seg["stats"][key]).astype(seg["stats"][key].dtype)
                 for key in STATS_KEYS}  # fmt: skip
@@ -231,10 +245,8 @@ def _batch_segments(params, command, batched_command, y0, ts, rate, options) -> 
 
     yh = cat([p[0] for p in pieces], np.nan)
     valid = cat([p[1] for p in pieces], False)
-    outputs = tuple(jnp.asarray(cat([p[2][j] for p in pieces], np.nan)) for j in range(4))
-    return _solution(jnp.broadcast_to(jnp.asarray(ts), (B, n)), from_scaled(jnp.asarray(yh)),
-                     outputs, jnp.asarray(valid), jnp.asarray(status), jnp.asarray(t_end),
-                     {k: jnp.asarray(v) for k, v in stats.items()})  # fmt: skip
+    outputs = tuple(cat([p[2][j] for p in pieces], np.nan) for j in range(4))
+    return host_solution(ts, yh, outputs, valid, status, t_end, stats)
 
 
 def simulate_batch(
@@ -309,6 +321,10 @@ def simulate_batch(
     batched_command = bool(batched_command)
     if options.progress and not _traced((params, command, y0)):
         return _batch_segments(params, command, batched_command, y0, ts, float(rate), options)
-    rel = _segments.relative_grid(ts, 0, len(ts) - 1, float(rate))
-    return _batch_whole(params, command, batched_command, y0, float(t0), rel,
-                        options.replace(progress=False), jnp.asarray(ts))  # fmt: skip
+    traced = _traced((params, command, y0))
+    size = len(ts) if traced else _segments.bucket(len(ts))  # padded: as `simulate`
+    rel = _segments.relative_grid(ts, 0, len(ts) - 1, float(rate), size)
+    structure, numbers = options.replace(progress=False).split_numbers()
+    sol = _batch_whole(params, command, batched_command, y0, _f64(ts[0]), _f64(rel),
+                       _f64(ts[-1]), structure, numbers)  # fmt: skip
+    return trim(sol, ts, axis=1)

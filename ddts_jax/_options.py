@@ -6,9 +6,12 @@ frequency-response dwells all build their diffrax solve from a `SolverOptions`
 everywhere.  The entry points take `options=SolverOptions(...)` and, for convenience, the
 same names as keyword arguments (`simulate(..., rtol=1e-8)`), which override `options`.
 
-Every field is static configuration: it selects code or is a compile-time constant of the
-solve (a new `rtol` compiles a new solve, as a new solver does).  Numbers that a sweep or a
-fit varies belong in `Params`, never here.
+Every field is static configuration of the Module (it is hashed, not traced), but
+`simulate` and `simulate_batch` pass the tolerances and the step sizes to their compiled
+solve as traced values (`SolverOptions.split_numbers`): another `rtol`, `atol`, `dt0` or
+`dt` reuses the compiled solve, and only the structure (solver, controller coefficients,
+step budget, adjoint, fixed versus adaptive steps) selects a program.  Numbers that a sweep
+or a fit varies belong in `Params`, never here.
 """
 
 from __future__ import annotations
@@ -19,7 +22,9 @@ from typing import Any
 
 import diffrax
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 __all__ = ["DEFAULT_MAX_STEPS", "SolverOptions", "resolve_options"]
 
@@ -139,38 +144,70 @@ class SolverOptions(eqx.Module):
         fields.update(changes)
         return SolverOptions(**fields)
 
-    def controller(self, norm=None) -> diffrax.AbstractStepSizeController:
+    def split_numbers(self) -> tuple[SolverOptions, dict[str, Any]]:
+        """(structure, numbers): these options with `rtol`, `atol`, `dt0` and `dt` replaced
+        by fixed placeholders (what a compiled program is keyed by), and their values as
+        float64 arrays (`rtol`, `atol`, and `step` for `dt` or `dt0` when one is set), to
+        be passed as traced arguments: ``structure.solve(..., numbers=numbers)`` is
+        ``self.solve(...)``, and another tolerance or step reuses the compiled solve."""
+        numbers = {"rtol": jnp.asarray(self.rtol, jnp.float64),
+                   "atol": jnp.asarray(self.atol_value, jnp.float64)}  # fmt: skip
+        step = self.dt if self.dt is not None else self.dt0
+        if step is not None:
+            numbers["step"] = jnp.asarray(step, jnp.float64)
+        structure = self.replace(
+            rtol=1.0, atol=None, dt0=None if self.dt0 is None else 1.0,
+            dt=None if self.dt is None else 1.0,
+        )  # fmt: skip
+        return structure, numbers
+
+    def controller(self, norm=None, numbers=None) -> diffrax.AbstractStepSizeController:
         """The step-size controller: `ConstantStepSize` for fixed steps, else a
-        `PIDController` with this tolerance and these coefficients (and `norm`)."""
+        `PIDController` with this tolerance (or `numbers`' `rtol`, `atol`, from
+        `split_numbers`) and these coefficients (and `norm`)."""
         if self.dt is not None:
             return diffrax.ConstantStepSize()
         kwargs = {} if norm is None else {"norm": norm}
+        rtol, atol = (self.rtol, self.atol_value) if numbers is None else (
+            numbers["rtol"], numbers["atol"])  # fmt: skip
         return diffrax.PIDController(
-            rtol=self.rtol, atol=self.atol_value, pcoeff=self.pcoeff, icoeff=self.icoeff,
+            rtol=rtol, atol=atol, pcoeff=self.pcoeff, icoeff=self.icoeff,
             dcoeff=self.dcoeff, **kwargs,
         )  # fmt: skip
 
-    def solve(self, term, ts, y0, args, *, event=None, norm=None):
+    def solve(self, term, ts, y0, args, *, event=None, norm=None, numbers=None):
         """`diffrax.diffeqsolve` with these options, from `ts[0]` to `ts[-1]`, saving at the
-        sample times `ts` (a NumPy array: a compile-time constant) and at the time reached
-        (`sol.ts[1]`, `sol.ys[1]`).  The one builder of every solve.
+        sample times `ts` and at the time reached (`sol.ts[1]`, `sol.ys[1]`).  The one
+        builder of every solve.
+
+        `ts`: a NumPy array (a compile-time constant) or a JAX array (traced: the span and
+        the sample times are then arguments of the compiled solve; repeated times at the
+        end are allowed, as a padded grid has).  `numbers`: the tolerances and step from
+        `split_numbers` (traced), replacing this Module's own.
 
         Never throws (failures are data: the caller turns `result` into a `Status`) and
         shows no progress meter, so the compiled solve holds no host callback and can be
         kept in the persistent compilation cache (`_cache.py`)."""
         saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=jnp.asarray(ts, dtype=jnp.float64)),
                                       diffrax.SubSaveAt(t1=True)])  # fmt: skip
+        if isinstance(ts, jax.Array):  # traced (or a concrete JAX array): its values
+            t0, t1 = ts[0], ts[-1]
+        else:
+            t0, t1 = float(np.asarray(ts)[0]), float(np.asarray(ts)[-1])
+        step = self.dt if self.dt is not None else self.dt0
+        if numbers is not None and step is not None:
+            step = numbers["step"]
         with without_host_callbacks():
             return _diffeqsolve(
                 term,
                 self.solver,
-                float(ts[0]),
-                float(ts[-1]),
-                self.dt if self.dt is not None else self.dt0,
+                t0,
+                t1,
+                step,
                 y0,
                 args=args,
                 saveat=saveat,
-                stepsize_controller=self.controller(norm),
+                stepsize_controller=self.controller(norm, numbers),
                 adjoint=self.adjoint,
                 event=event,
                 max_steps=self.max_steps,

@@ -17,13 +17,13 @@ from ._cache import enable_compilation_cache
 from ._commands import AbstractCommand
 from ._equilibrium import NO_EQUILIBRIUM, equilibrium
 from ._errors import SimulationError
-from ._fast_field import from_scaled, scaled_field, to_scaled
+from ._fast_field import from_scaled, scaled_field, state_scale, to_scaled
 from ._kinematics import actuator_frames, leg_commands, leg_vectors, rotation_matrix
 from ._linalg import rows_dot
 from ._options import DEFAULT_MAX_STEPS, UNSET, SolverOptions, resolve_options
 from ._params import Params
 from ._segments import sample_times
-from ._state import State
+from ._state import LAYOUT, State
 from ._status import Status, from_diffrax
 
 __all__ = ["DEFAULT_MAX_STEPS", "STATS_KEYS", "Solution", "sample_times", "simulate"]
@@ -130,10 +130,11 @@ class Segment(eqx.Module):
     outputs: tuple  # channels (l_p, ldot_p, cmd_pose, l_c), NaN where not valid
 
 
-def _segment(params, command, yh0, frozen, t_start, rel: tuple, options: SolverOptions):
-    """Integrate the scaled state from `yh0` at `t_start` over the relative grid `rel`
-    (static).  A `frozen` start (its status already decided) has a zero field."""
-    rel_np = np.asarray(rel)
+def _segment(params, command, yh0, frozen, t_start, rel, options: SolverOptions, numbers):
+    """Integrate the scaled state from `yh0` at `t_start` over the relative grid `rel` (an
+    array: traced, padded by repeating its last time) with the tolerances and step
+    `numbers` (`SolverOptions.split_numbers`).  A `frozen` start (its status already
+    decided) has a zero field."""
 
     def field(tau, yh, args):
         p, c, ts0, frz = args
@@ -149,15 +150,16 @@ def _segment(params, command, yh0, frozen, t_start, rel: tuple, options: SolverO
     y_safe = jnp.where(jnp.isfinite(yh0), yh0, 0.0)
     sol = options.solve(
         diffrax.ODETerm(field),
-        rel_np,
+        rel,
         y_safe,
         (params, command, t_start, frozen),
         event=diffrax.Event((stroke, nonfinite), root_finder=optx.Newton(rtol=1e-10, atol=1e-10)),
+        numbers=numbers,
     )
     # The second SubSaveAt holds the time the solve actually reached (the event time when
     # one terminated it; diffrax's `sol.t1` is the requested end time).
     tau_end = jnp.where(frozen, 0.0, sol.ts[1][-1])
-    valid = rel_np <= tau_end
+    valid = rel <= tau_end
     yh = jnp.where(valid[:, None], sol.ys[0], jnp.nan).at[0].set(yh0)
     _, nonfinite_hit = sol.event_mask
     status = jnp.where(
@@ -166,20 +168,23 @@ def _segment(params, command, yh0, frozen, t_start, rel: tuple, options: SolverO
         from_diffrax(sol.result),
     ).astype(jnp.int32)
     ys = from_scaled(yh)
-    outputs = channels(params, command, t_start + rel_np, ys, valid)
+    outputs = channels(params, command, t_start + rel, ys, valid)
     return Segment(yh, valid, tau_end, status, {k: sol.stats[k] for k in STATS_KEYS},
                    sol.ys[1][-1], outputs)  # fmt: skip
 
 
 @eqx.filter_jit
-def _simulate_whole(params, command, y0, t0: float, rel: tuple, options, ts):
-    """Initial state and the whole solve: the one compiled computation of `simulate`."""
+def _simulate_whole(params, command, y0, t0, rel, t1, options, numbers):
+    """Initial state and the whole solve: the one compiled computation of `simulate`.
+    `t0`, `t1` (float64 scalars), the padded relative grid `rel` and the solver `numbers`
+    are traced: one program serves every span, rate and tolerance of one padded size."""
     y0, status0 = _start(params, command, y0, t0)
     frozen = status0 != Status.OK
-    seg = _segment(params, command, to_scaled(y0), frozen, t0, rel, options)
+    seg = _segment(params, command, to_scaled(y0), frozen, t0, rel, options, numbers)
     status = jnp.where(frozen, status0, seg.status)
-    t_end = jnp.where(status == Status.OK, ts[-1], t0 + seg.tau_end)
-    return _solution(ts, from_scaled(seg.yh), seg.outputs, seg.valid, status, t_end, seg.stats)
+    t_end = jnp.where(status == Status.OK, t1, t0 + seg.tau_end)
+    return _solution(t0 + rel, from_scaled(seg.yh), seg.outputs, seg.valid, status, t_end,
+                     seg.stats)  # fmt: skip
 
 
 _start_jit = eqx.filter_jit(lambda params, command, y0, t0: (lambda y, s: (to_scaled(y), s))(
@@ -187,19 +192,27 @@ _start_jit = eqx.filter_jit(lambda params, command, y0, t0: (lambda y, s: (to_sc
 _segment_jit = eqx.filter_jit(_segment)
 
 
+def _f64(x) -> Array:
+    return jnp.asarray(x, dtype=jnp.float64)
+
+
 def _simulate_segments(params, command, y0, ts, rate, options) -> Solution:
     """`simulate` with a progress bar: the solve in segments, the bar updated between them."""
     t0, t1 = float(ts[0]), float(ts[-1])
-    yh, status0 = _start_jit(params, command, y0, t0)
+    structure, numbers = options.split_numbers()
+    yh, status0 = _start_jit(params, command, y0, _f64(t0))
     pieces, stats = [], {k: 0 for k in STATS_KEYS}
     status, t_end = int(status0), t0
     bar = _segments.Bar(t0, t1, "ddts simulate")
+    segments = _segments.n_segments(t0, t1)
+    size = _segments.segment_size(ts, segments)
     try:
-        for k, (a, b) in enumerate(_segments.plan(ts, _segments.n_segments(t0, t1))):
-            rel = _segments.relative_grid(ts, a, b, rate)
+        for k, (a, b) in enumerate(_segments.plan(ts, segments)):
+            rel = _segments.relative_grid(ts, a, b, rate, size)
             frozen = status != Status.OK
             seg = jax.device_get(_segment_jit(params, command, yh, jnp.asarray(frozen),
-                                             jnp.asarray(ts[a]), rel, options))
+                                             _f64(ts[a]), _f64(rel), structure, numbers))
+            seg = _trim_segment(seg, b - a + 1)
             pieces.append(_drop_first(seg, k))
             for key in STATS_KEYS:
                 stats[key] += int(seg.stats[key])
@@ -221,6 +234,41 @@ def _simulate_segments(params, command, y0, ts, rate, options) -> Solution:
     return _assemble(ts, pieces, status, t_end, stats)
 
 
+def _trim_segment(seg: Segment, n: int) -> Segment:
+    """A host-side segment without its padded samples."""
+    return eqx.tree_at(lambda s: (s.yh, s.valid, s.outputs), seg,
+                       (seg.yh[:n], seg.valid[:n], tuple(x[:n] for x in seg.outputs)))  # fmt: skip
+
+
+def _timed(sol: Solution) -> tuple:
+    """The `Solution` fields with a time axis, but `t`."""
+    return (sol.pose, sol.cmd_pose, sol.l_p, sol.ldot_p, sol.l_c, sol.p1, sol.p2, sol.dp,
+            sol.state, sol.valid)  # fmt: skip
+
+
+def trim(sol: Solution, ts: np.ndarray, axis: int = 0) -> Solution:
+    """`sol` computed on a padded grid, cut to the `len(ts)` samples of `ts` along the time
+    `axis` (1 for a batch), with `t` the exact host times `ts` (broadcast over a batch).
+    Outside a trace the cut is made on the host (NumPy), so that no program is compiled
+    for the new length; under one it is a slice of the caller's trace."""
+    n = len(ts)
+
+    def cut(x):
+        if np.shape(x)[axis] == n:
+            return x
+        if isinstance(x, jax.core.Tracer):
+            return jax.lax.slice_in_dim(x, 0, n, axis=axis)
+        return jnp.asarray(np.asarray(x)[(slice(None),) * axis + (slice(0, n),)])
+
+    shape = np.shape(sol.t)[:axis] + (n,)
+    if _traced(sol.t):
+        t = jnp.broadcast_to(jnp.asarray(ts), shape)
+    else:
+        t = jnp.asarray(np.broadcast_to(ts, shape))
+    return eqx.tree_at(lambda s: (s.t,) + _timed(s), sol,
+                       (t,) + tuple(jax.tree.map(cut, x) for x in _timed(sol)))  # fmt: skip
+
+
 def _drop_first(seg: Segment, k: int) -> Segment:
     if k == 0:
         return seg
@@ -240,10 +288,35 @@ def _assemble(ts, pieces, status, t_end, stats) -> Solution:
     yh = cat([p.yh for p in pieces], 1)
     valid = cat([p.valid for p in pieces], 0)
     outputs = tuple(cat([p.outputs[j] for p in pieces], 1) for j in range(4))
-    return _solution(jnp.asarray(ts), from_scaled(jnp.asarray(yh)),
-                     tuple(jnp.asarray(x) for x in outputs), jnp.asarray(valid),
-                     jnp.asarray(status, jnp.int32), jnp.asarray(t_end, jnp.float64),
-                     {k: jnp.asarray(v) for k, v in stats.items()})  # fmt: skip
+    return host_solution(ts, yh, outputs, valid, status, t_end, stats)
+
+
+def host_solution(ts, yh, outputs, valid, status, t_end, stats) -> Solution:
+    """`_solution` from host (NumPy) results: the scaled states `yh` (..., n, 90) unscaled
+    and split in NumPy (the same operations, so the same bits), so that no program is
+    compiled for the number of samples `n`; `t` is `ts` broadcast over leading axes."""
+    flat = np.asarray(yh) * np.asarray(state_scale())
+    cuts = np.cumsum([width for _, width, _ in LAYOUT])[:-1]
+    parts = dict(zip((name for name, _, _ in LAYOUT), np.split(flat, cuts, axis=-1)))
+    shapes = {name: shape for name, _, shape in LAYOUT}
+    ys = State(**{k: jnp.asarray(x.reshape(flat.shape[:-1] + shapes[k])) for k, x in parts.items()})
+    l_p, ldot_p, cmd_pose, l_c = (jnp.asarray(x) for x in outputs)
+    return Solution(
+        t=jnp.asarray(np.broadcast_to(ts, flat.shape[:-1])),
+        pose=jnp.asarray(np.concatenate([parts["r_I"], parts["euler"]], axis=-1)),
+        cmd_pose=cmd_pose,
+        l_p=l_p,
+        ldot_p=ldot_p,
+        l_c=l_c,
+        p1=ys.p1,
+        p2=ys.p2,
+        dp=jnp.asarray(parts["p1"] - parts["p2"]),
+        state=ys,
+        valid=jnp.asarray(valid),
+        status=jnp.asarray(np.asarray(status, dtype=np.int32)),
+        t_end=jnp.asarray(np.asarray(t_end, dtype=np.float64)),
+        stats={k: jnp.asarray(v) for k, v in stats.items()},
+    )
 
 
 def _solution(ts, ys: State, outputs, valid, status, t_end, stats) -> Solution:
@@ -280,6 +353,18 @@ def check_grid(t0, t1, rate) -> np.ndarray:
     return sample_times(float(t0), float(t1), float(rate))
 
 
+def _whole(params, command, y0, ts, rate, options, traced) -> Solution:
+    """The one compiled solve over `ts`, padded to a `_segments.bucket` size (outside a
+    trace: so that another span or rate reuses it; under one the caller's program is
+    compiled for its own span anyway, and the grid is not padded), then trimmed."""
+    size = len(ts) if traced else _segments.bucket(len(ts))
+    rel = _segments.relative_grid(ts, 0, len(ts) - 1, rate, size)
+    structure, numbers = options.replace(progress=False).split_numbers()
+    sol = _simulate_whole(params, command, y0, _f64(ts[0]), _f64(rel), _f64(ts[-1]),
+                          structure, numbers)  # fmt: skip
+    return trim(sol, ts)
+
+
 def simulate(
     params: Params,
     command: AbstractCommand,
@@ -303,8 +388,11 @@ def simulate(
 
     **Arguments:**
     - `params`, `command`: the facility (`load_params`) and the command (`load_command`).
-    - `t1`, `t0`: time span, s (Python numbers: the output grid is a compile-time
-      constant).  `rate`: output sample rate, Hz (outputs at t0 + k/rate, and t1).
+    - `t1`, `t0`: time span, s.  `rate`: output sample rate, Hz (outputs at t0 + k/rate,
+      and t1).  Python numbers; they are traced values of the compiled solve, whose output
+      grid is padded to one of a few sizes (`_segments.bucket`), so that another span or
+      rate reuses the compiled program (one program per size: up to 4095 samples, then
+      each doubling), as do other tolerances and parameter or command values.
     - `y0`: initial `State`; default `initial_state(params, command, t0)` (closed-loop
       equilibrium of the command frozen at t0), solved inside the same compiled computation.
     - `throw`: raise on failure.  Outside `jit`/`vmap` this raises `SimulationError` with
@@ -334,9 +422,7 @@ def simulate(
     if options.progress and not traced:
         sol = _simulate_segments(params, command, y0, ts, float(rate), options)
     else:
-        rel = _segments.relative_grid(ts, 0, len(ts) - 1, float(rate))
-        sol = _simulate_whole(params, command, y0, float(t0), rel, options.replace(progress=False),
-                              jnp.asarray(ts))  # fmt: skip
+        sol = _whole(params, command, y0, ts, float(rate), options, traced)
     if not throw:
         return sol
     if _traced(sol.status) or np.ndim(sol.status) != 0:
