@@ -150,11 +150,13 @@ class SolverOptions(eqx.Module):
         float64 arrays (`rtol`, `atol`, and `step` for `dt` or `dt0` when one is set), to
         be passed as traced arguments: ``structure.solve(..., numbers=numbers)`` is
         ``self.solve(...)``, and another tolerance or step reuses the compiled solve."""
-        numbers = {"rtol": jnp.asarray(self.rtol, jnp.float64),
-                   "atol": jnp.asarray(self.atol_value, jnp.float64)}  # fmt: skip
+        def f64(x):  # a transfer, not an eager operation
+            return jax.device_put(np.float64(x))
+
+        numbers = {"rtol": f64(self.rtol), "atol": f64(self.atol_value)}
         step = self.dt if self.dt is not None else self.dt0
         if step is not None:
-            numbers["step"] = jnp.asarray(step, jnp.float64)
+            numbers["step"] = f64(step)
         structure = self.replace(
             rtol=1.0, atol=None, dt0=None if self.dt0 is None else 1.0,
             dt=None if self.dt is None else 1.0,

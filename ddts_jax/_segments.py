@@ -43,9 +43,10 @@ def sample_times(t0: float, t1: float, rate: float) -> np.ndarray:
     return ts
 
 
-def bucket(n: int, minimum: int = MIN_BUCKET) -> int:
+def bucket(n: int, minimum: int | None = None) -> int:
     """The padded length of a grid of `n` samples: the next power of two, at least
-    `minimum` (each size is one compiled program)."""
+    `minimum` (default `MIN_BUCKET`; each size is one compiled program)."""
+    minimum = MIN_BUCKET if minimum is None else minimum
     return max(int(minimum), 1 << max(int(n) - 1, 0).bit_length())
 
 

@@ -192,8 +192,15 @@ _start_jit = eqx.filter_jit(lambda params, command, y0, t0: (lambda y, s: (to_sc
 _segment_jit = eqx.filter_jit(_segment)
 
 
+def _host(x) -> Array:
+    """A host value as a JAX array, by a transfer: `jnp.asarray` of a NumPy array runs an
+    eager operation, compiled once per shape (jax 0.10.1), which a new output length must not
+    pay."""
+    return jax.device_put(np.asarray(x))
+
+
 def _f64(x) -> Array:
-    return jnp.asarray(x, dtype=jnp.float64)
+    return jax.device_put(np.asarray(x, dtype=np.float64))
 
 
 def _simulate_segments(params, command, y0, ts, rate, options) -> Solution:
@@ -210,7 +217,7 @@ def _simulate_segments(params, command, y0, ts, rate, options) -> Solution:
         for k, (a, b) in enumerate(_segments.plan(ts, segments)):
             rel = _segments.relative_grid(ts, a, b, rate, size)
             frozen = status != Status.OK
-            seg = jax.device_get(_segment_jit(params, command, yh, jnp.asarray(frozen),
+            seg = jax.device_get(_segment_jit(params, command, yh, _host(frozen),
                                              _f64(ts[a]), _f64(rel), structure, numbers))
             seg = _trim_segment(seg, b - a + 1)
             pieces.append(_drop_first(seg, k))
@@ -258,13 +265,13 @@ def trim(sol: Solution, ts: np.ndarray, axis: int = 0) -> Solution:
             return x
         if isinstance(x, jax.core.Tracer):
             return jax.lax.slice_in_dim(x, 0, n, axis=axis)
-        return jnp.asarray(np.asarray(x)[(slice(None),) * axis + (slice(0, n),)])
+        return _host(np.asarray(x)[(slice(None),) * axis + (slice(0, n),)])
 
     shape = np.shape(sol.t)[:axis] + (n,)
     if _traced(sol.t):
         t = jnp.broadcast_to(jnp.asarray(ts), shape)
     else:
-        t = jnp.asarray(np.broadcast_to(ts, shape))
+        t = _host(np.broadcast_to(ts, shape))
     return eqx.tree_at(lambda s: (s.t,) + _timed(s), sol,
                        (t,) + tuple(jax.tree.map(cut, x) for x in _timed(sol)))  # fmt: skip
 
@@ -299,23 +306,23 @@ def host_solution(ts, yh, outputs, valid, status, t_end, stats) -> Solution:
     cuts = np.cumsum([width for _, width, _ in LAYOUT])[:-1]
     parts = dict(zip((name for name, _, _ in LAYOUT), np.split(flat, cuts, axis=-1)))
     shapes = {name: shape for name, _, shape in LAYOUT}
-    ys = State(**{k: jnp.asarray(x.reshape(flat.shape[:-1] + shapes[k])) for k, x in parts.items()})
-    l_p, ldot_p, cmd_pose, l_c = (jnp.asarray(x) for x in outputs)
+    ys = State(**{k: _host(x.reshape(flat.shape[:-1] + shapes[k])) for k, x in parts.items()})
+    l_p, ldot_p, cmd_pose, l_c = (_host(x) for x in outputs)
     return Solution(
-        t=jnp.asarray(np.broadcast_to(ts, flat.shape[:-1])),
-        pose=jnp.asarray(np.concatenate([parts["r_I"], parts["euler"]], axis=-1)),
+        t=_host(np.broadcast_to(ts, flat.shape[:-1])),
+        pose=_host(np.concatenate([parts["r_I"], parts["euler"]], axis=-1)),
         cmd_pose=cmd_pose,
         l_p=l_p,
         ldot_p=ldot_p,
         l_c=l_c,
         p1=ys.p1,
         p2=ys.p2,
-        dp=jnp.asarray(parts["p1"] - parts["p2"]),
+        dp=_host(parts["p1"] - parts["p2"]),
         state=ys,
-        valid=jnp.asarray(valid),
-        status=jnp.asarray(np.asarray(status, dtype=np.int32)),
-        t_end=jnp.asarray(np.asarray(t_end, dtype=np.float64)),
-        stats={k: jnp.asarray(v) for k, v in stats.items()},
+        valid=_host(valid),
+        status=_host(np.asarray(status, dtype=np.int32)),
+        t_end=_host(np.asarray(t_end, dtype=np.float64)),
+        stats={k: _host(v) for k, v in stats.items()},
     )
 
 
