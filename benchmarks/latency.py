@@ -3,10 +3,17 @@ compilation cache) and warm (the cache filled by the cold run), each in a fresh 
 beside the floor every JAX program pays (`import jax; jax.numpy.zeros(1)`) measured in the
 same run.  Targets are ratios to that floor (issue "Time to first result").
 
-    python benchmarks/latency.py [--repeats 3] [--readme]
+    python benchmarks/latency.py [--repeats 3] [--readme] [--only small-changes]
 
 Writes `benchmarks/latency.json`; `--readme` also puts the table into README.md between
 the `latency:start` / `latency:end` markers.
+
+Section `small_changes` (issue 20, "a small change must not recompile"): the commands of the
+issue's table one after the other, each in a fresh process, on one cache folder that starts
+empty: `ddts simulate --t1 0.1` (cold), the same again, then another end time, another
+output rate and a facility file with only `beta_e` changed, each the first run after its
+change.  Target: <= 3x the floor, as a warm repeat.  `--only small-changes` measures the
+floor and this section only, and keeps the other sections of the JSON as they were.
 """
 
 from __future__ import annotations
@@ -46,6 +53,22 @@ VERBS = [
       "--out", "bode.csv", "--plot", "bode.png"], 4.0, None),
     ("ddts workspace --plot workspace.png", ["workspace", "--plot", "workspace.png"], 4.0, None),
 ]  # fmt: skip
+
+
+#: (name, argv after `ddts`) of section `small_changes`, in order, on one cache folder
+SMALL_CHANGES = [
+    ("--t1 0.1 (first: empty cache)", ["--t1", "0.1"]),
+    ("--t1 0.1 again", ["--t1", "0.1"]),
+    ("--t1 0.2", ["--t1", "0.2"]),
+    ("--t1 0.35", ["--t1", "0.35"]),
+    ("--t1 2", ["--t1", "2"]),
+    ("--t1 2.5", ["--t1", "2.5"]),
+    ("--t1 2 --rate 500", ["--t1", "2", "--rate", "500"]),
+    ("--t1 2 --rate 500 again", ["--t1", "2", "--rate", "500"]),
+    ("--t1 2 --params mine.toml (only beta_e changed)", ["--t1", "2", "--params", "mine.toml"]),
+    ("--t1 2 again (without it)", ["--t1", "2"]),
+]
+SMALL_CHANGE_TARGET = 3.0
 
 
 def wall(argv, cwd, env, timeout=1800) -> tuple[float, int, str]:
@@ -92,11 +115,36 @@ print(min(ts))
 """
 
 
+def small_changes(work: Path, env, floor: float) -> list[dict]:
+    """Section `small_changes` (module docs): one row per command, wall and ratio to floor."""
+    cache = Path(env["DDTS_CACHE_DIR"])
+    shutil.rmtree(cache, ignore_errors=True)
+    subprocess.run(DDTS + ["params", "--write", "mine.toml"], cwd=work, env=env, check=True,
+                   capture_output=True)  # fmt: skip
+    text = (work / "mine.toml").read_text()
+    m = re.search(r"^(beta_e\s*=\s*)([-+0-9.eE]+)", text, re.M)
+    (work / "mine.toml").write_text(text[: m.start(2)] + repr(float(m.group(2)) * 1.05)
+                                    + text[m.end(2):])  # fmt: skip
+    rows = []
+    for name, argv in SMALL_CHANGES:
+        argv = DDTS + ["simulate"] + argv + ["--out", "a.csv"]
+        w, rc, err = wall(argv, work, env)
+        if rc != 0:
+            raise SystemExit(f"{name}: exit {rc}: {err}")
+        rows.append({"name": f"ddts simulate {name}", "argv": argv, "wall_s": w,
+                     "x_floor": w / floor, "target_x_floor": SMALL_CHANGE_TARGET})  # fmt: skip
+        print(f"ddts simulate {name:<52} {w:7.2f} s ({w / floor:.2f}x floor)", flush=True)
+    shutil.rmtree(cache, ignore_errors=True)
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3, help="warm repeats (median; default 3)")
     ap.add_argument("--readme", action="store_true", help="update README.md's table")
     ap.add_argument("--skip-identify", action="store_true", help="leave the identification out")
+    ap.add_argument("--only", choices=["small-changes"], default=None,
+                    help="measure the floor and this section only; keep the JSON's others")
     args = ap.parse_args()
 
     work = Path(tempfile.mkdtemp(prefix="ddts_latency_"))
@@ -129,6 +177,15 @@ def main() -> None:
         return row
 
     print(f"floor (import jax + one op): {floor:.2f} s (load {load0:.2f})", flush=True)
+    if args.only == "small-changes":
+        result = json.loads(OUT.read_text())
+        result["small_changes"] = section_small_changes(work, env, floor, floors, load0)
+        OUT.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"wrote section small_changes of {OUT}")
+        if args.readme:
+            update_readme(result)
+        shutil.rmtree(work, ignore_errors=True)
+        return
     for name, argv, target, cold_target in VERBS:
         measure(name, DDTS + argv, target, cold_target, cold=argv != ["--help"])
     (work / "example.py").write_text(readme_example())
@@ -158,12 +215,46 @@ def main() -> None:
         "floor_all_s": floors,
         "one_10s_simulate_after_compile_s": one,
         "rows": rows,
+        "small_changes": section_small_changes(work, env, floor, floors, load0),
     }
     OUT.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {OUT}")
     if args.readme:
         update_readme(result)
     shutil.rmtree(work, ignore_errors=True)
+
+
+def section_small_changes(work, env, floor, floors, load0) -> dict:
+    import jax
+
+    return {
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "commit": subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
+                                 text=True).stdout.strip(),  # fmt: skip
+        "machine": platform.processor() or platform.machine(),
+        "cores": len(os.sched_getaffinity(0)),
+        "load_average_start": load0,
+        "jax": jax.__version__,
+        "floor_s": floor,
+        "floor_all_s": floors,
+        "rows": small_changes(work, env, floor),
+    }
+
+
+def small_changes_table(section) -> str:
+    lines = [
+        f"Small changes, measured {section['date']} (load {section['load_average_start']:.2f} "
+        f"at start; commit {section['commit'][:10]}; floor {section['floor_s']:.2f} s): "
+        "one command after the other, each in a fresh process, on one cache folder that "
+        "starts empty (section `small_changes` of `benchmarks/latency.json`).",
+        "",
+        "| command | wall s | wall / floor | target |",
+        "|---|---:|---:|---|",
+    ]
+    for r in section["rows"]:
+        lines.append(f"| `{r['name']}` | {r['wall_s']:.2f} | {r['x_floor']:.2f} | "
+                     f"<= {r['target_x_floor']:g}x floor |")  # fmt: skip
+    return "\n".join(lines)
 
 
 def table(result) -> str:
@@ -191,6 +282,8 @@ def table(result) -> str:
         cold = "-" if r["cold_s"] != r["cold_s"] else f"{r['cold_s']:.2f}"
         lines.append(f"| `{r['name']}` | {cold} | {r['warm_s']:.2f} | "
                      f"{r['warm_x_floor']:.2f} | {'; '.join(target)} |")  # fmt: skip
+    if "small_changes" in result:
+        lines += ["", small_changes_table(result["small_changes"])]
     return "\n".join(lines)
 
 

@@ -64,11 +64,19 @@ def test_keyword_arguments_and_options_are_the_same_solve(params, command):
 
 
 def test_segment_plan():
+    """Segments of one padded size (one compiled segment), whatever the span: all but the
+    last have exactly that size; the last is padded."""
     ts = _segments.sample_times(0.0, 10.0, 1000.0)
     plan = _segments.plan(ts, 20)
-    sizes = {b - a for a, b in plan}
-    assert plan[0][0] == 0 and plan[-1][1] == len(ts) - 1 and len(sizes) == 1
+    size = _segments.segment_size(ts, 20)
+    assert plan[0][0] == 0 and plan[-1][1] == len(ts) - 1 and len(plan) == 20
+    assert {b - a + 1 for a, b in plan[:-1]} == {size} and plan[-1][1] - plan[-1][0] < size
     assert all(b0 == a1 for (_, b0), (a1, _) in zip(plan[:-1], plan[1:]))
+    for t1 in (2.0, 2.5, 3.0):  # the same segment program at 1 kHz
+        ts = _segments.sample_times(0.0, t1, 1000.0)
+        assert _segments.segment_size(ts, _segments.n_segments(0.0, t1)) == size
+    rel = _segments.relative_grid(ts, 0, 10, 1000.0, 16)
+    assert rel.shape == (16,) and np.all(rel[10:] == rel[10]) and np.all(np.diff(rel[:11]) > 0)
     ts = _segments.sample_times(0.0, 0.0505, 1000.0)  # t1 off the grid: a shorter last piece
     plan = _segments.plan(ts, 4)
     assert plan[-1][1] == len(ts) - 1
@@ -95,7 +103,10 @@ def test_progress_segments_agree_with_one_solve(params, command, few_segments, c
     dl = np.abs(np.asarray(seg.l_p - one.l_p)).max()
     ddp = np.abs(np.asarray(seg.dp - one.dp)).max() / np.abs(np.asarray(one.dp)).max()
     print(f"segments vs one solve: |dl_p| {dl:.2e} m, |ddp|/max {ddp:.2e}")
-    assert dl < 1e-8 and ddp < 1e-5
+    # to the solver's accuracy (1.4e-8 m at rtol 1e-6, docs/model.md section 8): the error
+    # depends on where the segments cut (9.2e-9 m, 6.3e-6 with 5 segments of 10 ms; 1.1e-8 m,
+    # 9.3e-6 with the padded plan's 15, 15, 15 and 5 ms)
+    assert dl < 2e-8 and ddp < 2e-5
     np.testing.assert_allclose(np.asarray(seg.cmd_pose), np.asarray(one.cmd_pose), atol=1e-15)
     assert int(seg.stats["num_steps"]) >= int(one.stats["num_steps"])
 

@@ -39,6 +39,10 @@ defaults:
   --rate     {DEFAULT_RATE:g} Hz (samples at t = 0, 1/rate, 2/rate, ... and t1)
   without --out or --plot the run is simulated and only a summary is printed
 
+compiled solver: the first run on a machine compiles it (seconds), later runs load it from
+  the cache (README, "Time to first result"); another --t1, --rate or value in the parameter
+  or command file reuses it, for every run of up to 4095 samples, then per doubling
+
 output file (--out), format chosen by the suffix:
   .csv            header line, then one line per sample; values written with repr, so
                   they read back to exactly the same doubles
