@@ -126,13 +126,15 @@ def small_changes(work: Path, env, floor: float) -> list[dict]:
     (work / "mine.toml").write_text(text[: m.start(2)] + repr(float(m.group(2)) * 1.05)
                                     + text[m.end(2):])  # fmt: skip
     rows = []
-    for name, argv in SMALL_CHANGES:
+    for k, (name, argv) in enumerate(SMALL_CHANGES):
         argv = DDTS + ["simulate"] + argv + ["--out", "a.csv"]
+        # the issue's targets: cold <= 5x, a warm repeat <= 2.5x, a small change <= 3x
+        target = 5.0 if k == 0 else 2.5 if "again" in name else SMALL_CHANGE_TARGET
         w, rc, err = wall(argv, work, env)
         if rc != 0:
             raise SystemExit(f"{name}: exit {rc}: {err}")
         rows.append({"name": f"ddts simulate {name}", "argv": argv, "wall_s": w,
-                     "x_floor": w / floor, "target_x_floor": SMALL_CHANGE_TARGET})  # fmt: skip
+                     "x_floor": w / floor, "target_x_floor": target})  # fmt: skip
         print(f"ddts simulate {name:<52} {w:7.2f} s ({w / floor:.2f}x floor)", flush=True)
     shutil.rmtree(cache, ignore_errors=True)
     return rows
@@ -241,18 +243,29 @@ def section_small_changes(work, env, floor, floors, load0) -> dict:
     }
 
 
-def small_changes_table(section) -> str:
+def small_changes_table(section, before=None) -> str:
+    """The table of section `small_changes`, with the same section measured on older code
+    (`small_changes_before`: wall / floor of its own run) as a column when given."""
     lines = [
         f"Small changes, measured {section['date']} (load {section['load_average_start']:.2f} "
         f"at start; commit {section['commit'][:10]}; floor {section['floor_s']:.2f} s): "
         "one command after the other, each in a fresh process, on one cache folder that "
         "starts empty (section `small_changes` of `benchmarks/latency.json`).",
         "",
-        "| command | wall s | wall / floor | target |",
-        "|---|---:|---:|---|",
     ]
-    for r in section["rows"]:
-        lines.append(f"| `{r['name']}` | {r['wall_s']:.2f} | {r['x_floor']:.2f} | "
+    if before is not None:
+        lines[0] += (f"  Before: the same sequence with commit {before['commit'][:10]}, "
+                     f"measured {before['date']} (floor {before['floor_s']:.2f} s).")
+        lines += ["| command | wall s | wall / floor | before: wall / floor | target |",
+                  "|---|---:|---:|---:|---|"]  # fmt: skip
+    else:
+        lines += ["| command | wall s | wall / floor | target |", "|---|---:|---:|---|"]
+    for k, r in enumerate(section["rows"]):
+        was = ""
+        if before is not None:
+            b = before["rows"][k] if k < len(before["rows"]) else None
+            was = f" {b['x_floor']:.2f} |" if b and b["name"] == r["name"] else " - |"
+        lines.append(f"| `{r['name']}` | {r['wall_s']:.2f} | {r['x_floor']:.2f} |{was} "
                      f"<= {r['target_x_floor']:g}x floor |")  # fmt: skip
     return "\n".join(lines)
 
@@ -283,7 +296,8 @@ def table(result) -> str:
         lines.append(f"| `{r['name']}` | {cold} | {r['warm_s']:.2f} | "
                      f"{r['warm_x_floor']:.2f} | {'; '.join(target)} |")  # fmt: skip
     if "small_changes" in result:
-        lines += ["", small_changes_table(result["small_changes"])]
+        lines += ["", small_changes_table(result["small_changes"],
+                                          result.get("small_changes_before"))]
     return "\n".join(lines)
 
 

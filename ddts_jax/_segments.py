@@ -5,7 +5,7 @@ are numbers, not structure, so the output grid is a traced *argument* of the com
 never a constant baked into its trace.  Its length is structure (an array shape), so a grid
 of n samples is padded to one of a few sizes (`bucket`: powers of two, at least
 `MIN_BUCKET`) by repeating its last time; the padded samples are computed and dropped on the
-host (`trim`).  Every end time up to `MIN_BUCKET - 1` samples (4.095 s at 1 kHz) therefore
+host (`_simulate.trim`).  Every grid of up to `MIN_BUCKET` samples (4.095 s at 1 kHz) therefore
 uses one compiled solve, and each doubling of the run one more.
 
 A compiled solve must not call back into Python (a host callback keeps it out of the

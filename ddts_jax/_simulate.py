@@ -398,7 +398,7 @@ def simulate(
     - `t1`, `t0`: time span, s.  `rate`: output sample rate, Hz (outputs at t0 + k/rate,
       and t1).  Python numbers; they are traced values of the compiled solve, whose output
       grid is padded to one of a few sizes (`_segments.bucket`), so that another span or
-      rate reuses the compiled program (one program per size: up to 4095 samples, then
+      rate reuses the compiled program (one program per size: up to 4096 samples, then
       each doubling), as do other tolerances and parameter or command values.
     - `y0`: initial `State`; default `initial_state(params, command, t0)` (closed-loop
       equilibrium of the command frozen at t0), solved inside the same compiled computation.

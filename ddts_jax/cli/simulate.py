@@ -41,7 +41,8 @@ defaults:
 
 compiled solver: the first run on a machine compiles it (seconds), later runs load it from
   the cache (README, "Time to first result"); another --t1, --rate or value in the parameter
-  or command file reuses it, for every run of up to 4095 samples, then per doubling
+  or command file reuses it, for every run of up to 4096 samples (4.095 s at 1 kHz), and
+  one more compiled solver per doubling of the samples
 
 output file (--out), format chosen by the suffix:
   .csv            header line, then one line per sample; values written with repr, so
