@@ -63,10 +63,10 @@ def log_of(params, duration, rate, path, seed=1, reuse=False):
 
 def estimate(path, params, model_params, segment, friction_band=True):
     est = fl.frf_from_logs([path], params, segment=segment, skip=1.0)["pose"]
-    G = fl.select(fl.model_frf(model_params, X0, est.frequency_hz[1:], "pose",
+    G = fl.select_excited(fl.model_frf(model_params, X0, est.frequency_hz[1:], "pose",
                                friction_band=friction_band), est)  # fmt: skip
     G = np.concatenate([G[:1] * np.nan, G])
-    rows = fl.compare(est, G, 0.95)
+    rows = fl.compare_with_model(est, G, 0.95)
     return est, [dict(output=o, input=i, max_gain_db=g, max_phase_deg=p, n_freq=n)
                  for o, i, g, p, n in rows]  # fmt: skip
 
@@ -103,7 +103,7 @@ def main() -> None:
         print(seg, [(r["max_gain_db"], r["max_phase_deg"]) for r in rows], flush=True)
         if seg == 6.0:
             fd = dense_grid(0.3, est.frequency_hz.max())
-            Gd = fl.select(fl.model_frf(nof, X0, fd, "pose"), est)
+            Gd = fl.select_excited(fl.model_frf(nof, X0, fd, "pose"), est)
             save_fig(plot_frf(est, [(fd, Gd, "linear model (F_f = 0)")],
                               title=f"{args.duration:g} s random log, F_f = 0: "
                                     "commanded pose -> pose"),
@@ -118,8 +118,8 @@ def main() -> None:
     summary["Ff"] = {"n_averages": est.n_averages, "model_with_band": rows_band,
                      "model_without_band": rows_noband}  # fmt: skip
     fd = dense_grid(0.3, est.frequency_hz.max())
-    Gd = fl.select(fl.model_frf(ref, X0, fd, "pose"), est)
-    Gn = fl.select(fl.model_frf(ref, X0, fd, "pose", friction_band=False), est)
+    Gd = fl.select_excited(fl.model_frf(ref, X0, fd, "pose"), est)
+    Gn = fl.select_excited(fl.model_frf(ref, X0, fd, "pose", friction_band=False), est)
     models = [(fd, Gd, "linear model, band linearised (viscous F_f/v_bw)"),
               (fd, Gn, "linear model, F_f = 0")]
     save_fig(plot_frf(est, models, title=f"{args.duration:g} s random log with the coulomb "

@@ -115,10 +115,10 @@ def _simulated_log(params, cmd, t1, path, rate=250.0):
 def _check_against_model(est, params, band, dB=0.5, deg=3.0, threshold=0.95):
     f = est.frequency_hz
     G = np.full((f.size, 6, len(est.inputs)), np.nan, dtype=complex)
-    G[f > 0] = fl.select(fl.model_frf(params, X0, f[f > 0]), est)
+    G[f > 0] = fl.select_excited(fl.model_frf(params, X0, f[f > 0]), est)
     inband = (f >= band[0]) & (f <= band[1])
     est = est._replace(coherence=np.where(inband[:, None], est.coherence, 0.0))
-    rows = fl.compare(est, G, threshold)
+    rows = fl.compare_with_model(est, G, threshold)
     for out, inp, dg, dp, n in rows:
         assert n > 10, (out, n)
         assert dg < dB and dp < deg, (out, inp, dg, dp)

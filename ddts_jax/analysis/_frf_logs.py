@@ -270,14 +270,14 @@ def model_frf(params, pose, frequency_hz, group: str = "pose", *, friction_band:
     return J @ G @ np.linalg.inv(J)
 
 
-def select(G: np.ndarray, est: FRFEstimate) -> np.ndarray:
+def select_excited(G: np.ndarray, est: FRFEstimate) -> np.ndarray:
     """The model's (nf, ny, nu) entries for the estimate's outputs and excited inputs."""
     names_in = POSE_IN if est.group == "pose" else LEG_IN
     cols = [names_in.index(n) for n in est.inputs]
     return G[:, :, cols]
 
 
-def compare(est: FRFEstimate, G: np.ndarray, threshold: float = 0.95):
+def compare_with_model(est: FRFEstimate, G: np.ndarray, threshold: float = 0.95):
     """Per diagonal term: (output, input, max |gain difference| dB, max |phase difference|
     deg, number of frequencies) where the coherence exceeds `threshold`; `G` the model at
     `est.frequency_hz` for the estimate's inputs (`select`)."""

@@ -101,11 +101,6 @@ def own_process_settings(single_kernel_loops: bool) -> None:
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
 
-def enable_float64() -> None:
-    """JAX's 64-bit mode for a `main` called from Python (the model needs float64)."""
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
 
 
 def main(argv: Sequence[str] | None = None, *, own_process: bool = False) -> int:
@@ -122,9 +117,7 @@ def main(argv: Sequence[str] | None = None, *, own_process: bool = False) -> int
         args = parser.parse_args(argv)
         if own_process and "jax" not in sys.modules:
             own_process_settings(args._single_kernel_loops)
-        else:
-            enable_float64()
-        return args._run(args)
+        return args._run(args)  # (a verb turns on float64 when it starts the library)
     except SystemExit as exit_:  # --help, --version
         return exit_.code if isinstance(exit_.code, int) else EXIT_OK
     except InputError as err:  # library errors name Python arguments: show their flags

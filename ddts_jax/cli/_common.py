@@ -160,8 +160,13 @@ def check_keys(keys, flag: str) -> None:
 
 
 def start_library() -> None:
-    """Before the library's first array: JAX's persistent compilation cache on (README,
-    "Time to first result"), so that even the small eager operations load from it."""
+    """Before the library's first array (after every argument and file check that needs no
+    JAX): JAX's 64-bit mode (the model needs float64; the `ddts` process has it from its
+    environment already) and the persistent compilation cache on (README, "Time to first
+    result"), so that even the small eager operations load from it."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
     from .._cache import CLI_MIN_COMPILE_TIME_S, enable_compilation_cache
 
     enable_compilation_cache(min_compile_time_s=CLI_MIN_COMPILE_TIME_S)

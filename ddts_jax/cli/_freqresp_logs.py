@@ -37,16 +37,16 @@ def run_from_logs(args: argparse.Namespace) -> int:
         raise BadInput(f"--window {args.window}: {err}") from None
     check_params_command(args)
     start_library()
-    from ..analysis._frf_logs import (
+    from ..analysis import (
         centre_pose,
-        compare,
+        compare_with_model,
         frf_from_logs,
         frf_rows,
         model_frf,
-        select,
+        select_excited,
+        without_friction_band,
     )
-    from ..analysis._linearize import without_friction_band
-    from ..identify._logs import parse_channel_map
+    from ..identify import parse_channel_map
     from ..io import load_params
 
     params = load_params(args.params)
@@ -64,16 +64,16 @@ def run_from_logs(args: argparse.Namespace) -> int:
         raise BadInput(str(err)) from None
     files, rows = [], []
     for g, e in est.items():
-        Gm = select(np.concatenate([G[g][:1] * np.nan, G[g]]), e)  # no model at 0 Hz
+        Gm = select_excited(np.concatenate([G[g][:1] * np.nan, G[g]]), e)  # no model at 0 Hz
         print(f"ddts: {g}: {len(e.inputs)} excited input(s) ({', '.join(e.inputs)}), "
               f"{e.n_averages} segments of {e.segment_s:.4g} s averaged, resolution "
               f"{1 / e.segment_s:.4g} Hz")  # fmt: skip
-        for out, inp, dg, dp, n in compare(e, Gm, args.coherence):
+        for out, inp, dg, dp, n in compare_with_model(e, Gm, args.coherence):
             print(f"ddts:   {out} / {inp}: coherence > {args.coherence:g} at {n} frequencies; "
                   f"largest difference to the model {dg:.3g} dB, {dp:.3g} deg")  # fmt: skip
         rows += frf_rows(e, Gm)
     if args.out is not None:
-        from ..analysis._frf_logs import FRF_COLUMNS
+        from ..analysis import FRF_COLUMNS
 
         files.append((args.out, csv_writer(FRF_COLUMNS, rows)))
     for g, path in (("pose", args.plot), ("legs", args.plot_legs)):
@@ -81,13 +81,11 @@ def run_from_logs(args: argparse.Namespace) -> int:
             continue
         if g not in est:
             raise BadInput(f"--plot-legs {path}: the logs have no leg lengths l_p_1 ... l_p_6")
-        from ..analysis._freqresp import dense_grid
-        from ..analysis._frf_logs import select as sel
-        from ..analysis._rig_plots import plot_frf
+        from ..analysis import dense_grid, plot_frf
 
         e = est[g]
         fd = dense_grid(max(e.frequency_hz[1], 0.1), e.frequency_hz.max())
-        Gd = sel(model_frf(params, pose, fd, g), e)
+        Gd = select_excited(model_frf(params, pose, fd, g), e)
         title = ("Commanded pose -> table pose" if g == "pose"
                  else "Commanded leg length -> leg length")  # fmt: skip
         band = "F_f = 0" if args.no_friction_band else "coulomb band linearised"

@@ -22,6 +22,7 @@ from ._common import (
     positive_float,
     say,
     source_name,
+    start_library,
     write_outputs,
 )
 
@@ -166,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
         raise BadInput("--robust: needs --method frf")
     axes = _axes(args.axes)
     check_params_command(args)
+    start_library()
 
     import tomli_w
 

@@ -138,8 +138,7 @@ def run(args: argparse.Namespace) -> int:
         if path is not None:
             check_output_path(path, what, suf)
     check_params_command(args)
-    from ..analysis import frequency_response
-    from ..analysis._freqresp import bandwidth_text
+    from ..analysis import bandwidth_text, frequency_response
 
     params, command = load_params_command(args)
     f = np.geomspace(args.fmin, args.fmax, args.n)
@@ -165,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
         rows = [r for b in bodes for r in b.rows()]
         files.append((args.out, csv_writer(bodes[0].columns(), rows)))
     if args.plot is not None:
-        from ..analysis._plots import plot_bode
+        from ..analysis import plot_bode
 
         unit = "rad" if args.axis in ("theta", "psi", "phi") else "m"
         t = f"Command {args.axis} (amplitude {args.amplitude:g} {unit}) -> table pose"

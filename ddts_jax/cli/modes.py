@@ -123,8 +123,7 @@ def run(args: argparse.Namespace) -> int:
             raise BadInput("--margins needs the optional package 'control' (python-control): "
                            "pip install 'ddts-jax[control]'") from None
     check_params_command(args)
-    from ..analysis import MODE_COLUMNS, linearize, modes
-    from ..analysis._linearize import stroke_violation
+    from ..analysis import MODE_COLUMNS, linearize, modes, stroke_violation
 
     params, command = load_params_command(args)
     reason = stroke_violation(params, command.pose(args.t0))
@@ -143,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         files.append((args.out, csv_writer(MODE_COLUMNS, [list(m) for m in rows])))
     if args.plot is not None:
-        from ..analysis._plots import plot_modes
+        from ..analysis import plot_modes
 
         files.append((args.plot, figure_writer(plot_modes(rows))))
     if args.export is not None:
@@ -161,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _margins(args, params, command) -> list:
-    from ..analysis._margins import MARGIN_COLUMNS, loop_margins
+    from ..analysis import MARGIN_COLUMNS, loop_margins
 
     say("loop margins: the six servo loops broken at the valve command ...")
     rows, loops = loop_margins(params, command, args.t0,
@@ -178,7 +177,7 @@ def _margins(args, params, command) -> list:
     if args.margins_out is not None:
         files.append((args.margins_out, csv_writer(MARGIN_COLUMNS, [list(r) for r in rows])))
     if args.margins_plot is not None:
-        from ..analysis._rig_plots import plot_margins
+        from ..analysis import plot_margins
 
         files.append((args.margins_plot, figure_writer(plot_margins(loops, rows))))
     return files

@@ -192,9 +192,7 @@ def _run(args: argparse.Namespace) -> int:
         vary[key] = dist
     check_keys(vary, "--vary")
     check_params_command(args)
-    from ..sweep._run import run_sweep, summary
-    from ..sweep._spec import SweepSpec
-    from ..sweep._store import PartStore
+    from ..sweep import PartStore, SweepSpec, run_sweep, summary
 
     params, command = load_params_command(args)
     spec = SweepSpec(
@@ -253,7 +251,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.histories is not None:
         print(f"ddts: wrote {args.histories}")
     if args.plot is not None:
-        from ..sweep._plots import plot_sweep
+        from ..sweep import plot_sweep
 
         write_outputs([(args.plot, figure_writer(plot_sweep(table, spec.keys), dpi=80))])
     return EXIT_OK

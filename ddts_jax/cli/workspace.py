@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
         if path is not None:
             check_output_path(path, what, suf)
     check_params_command(args)
-    from ..analysis._workspace import Workspace, slice_poses, workspace
+    from ..analysis import Workspace, slice_poses, workspace
 
     params, command = load_params_command(args)
     center = np.asarray(command.pose(0.0))
@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
         rows = np.concatenate([r[3].table() for r in results])
         files.append((args.out, csv_writer(Workspace.COLUMNS, rows.tolist())))
     if args.plot is not None:
-        from ..analysis._plots import plot_workspace
+        from ..analysis import plot_workspace
 
         files.append((args.plot, figure_writer(plot_workspace(results, params))))
     write_outputs(files)
