@@ -18,6 +18,7 @@ from ._common import (
     check_keys,
     check_outputs,
     check_params_command,
+    fail,
     figure_writer,
     finite_float,
     positive_float,
@@ -56,8 +57,14 @@ outputs:
   a progress line per iteration on stderr; a summary on stdout
 
 exit status:
-  0  fitted (a warning says when not converged or poorly identified)
-  1  the simulation failed at the initial parameters
+  0  fitted and converged (a warning says when poorly identified); with
+     --accept-unconverged also a fit that did not converge
+  1  no fit: the simulation of a log failed at the initial parameters (the line names
+     the log, the status, the time and, at the stroke limit, the legs; nothing written);
+     or the fit did not converge within --max-iter (the summary is printed and --report
+     and --plot are written for diagnosis, --out is not; --accept-unconverged writes it
+     and exits 0).  A trial step whose simulation fails is rejected by the optimiser and
+     counted in the summary and the report (rejected_steps).
   2  bad input: arguments, parameter/command file, or a bad log (no t, time not
      increasing, missing channel, no command information, all-NaN channel, wrong units)
 """
@@ -96,6 +103,9 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
       help="grid rate; default the median sample rate of each log")
     a("--max-gap", metavar="SECONDS", type=positive_float("seconds"), default=None,
       help="longest gap bridged by interpolation; default 1.5 sample periods")
+    a("--accept-unconverged", action="store_true",
+      help="exit 0 and write --out even when the fit did not converge within --max-iter "
+           "(default: exit 1, no --out)")
     a("--out", metavar="FILE.toml", type=Path, default=None,
                    help="write the fitted parameters: the input file with only the fitted values "
       "changed (default: none)")
@@ -164,19 +174,23 @@ def _run(args: argparse.Namespace) -> int:
 
     say(f"fitting {len(keys)} key(s) to {len(logs)} log(s): the first iteration compiles the "
         "residuals and their Jacobian (cached for later runs) ...")
-    result = identify(
-        logs, params, keys, channels=channels, sigma=sigma or None, bounds=bounds or None,
-        commands=commands, optimizer=args.optimizer, max_iter=args.max_iter,
-        starts=args.starts, learning_rate=args.learning_rate, skip=args.skip,
-        progress=progress,
-    )  # fmt: skip
-    if not math.isfinite(result.loss_history[0]):
-        print("ddts: simulation failed at the initial parameters (non-finite loss)",
-              file=sys.stderr)  # fmt: skip
+    from ..identify._failures import FitError
+
+    try:
+        result = identify(
+            logs, params, keys, channels=channels, sigma=sigma or None, bounds=bounds or None,
+            commands=commands, optimizer=args.optimizer, max_iter=args.max_iter,
+            starts=args.starts, learning_rate=args.learning_rate, skip=args.skip,
+            progress=progress,
+        )  # fmt: skip
+    except FitError as err:  # no accepted point: nothing to report, nothing written
+        fail(f"{err}; no fit")
         return EXIT_FAILED
+    finite = all(math.isfinite(float(v)) for v in result.estimate)
+    usable = finite and (result.converged or args.accept_unconverged)
 
     outputs = []
-    if args.out is not None:
+    if args.out is not None and usable:
         from ..identify._report import fitted_values, write_fitted_toml
 
         # the input file (or the embedded reference) with only the fitted values replaced
@@ -201,6 +215,13 @@ def _run(args: argparse.Namespace) -> int:
     for w in result.warnings:
         print(f"ddts identify: warning: {w}", file=sys.stderr)
     write_outputs(outputs)
+    if not usable:
+        why = ("a fitted value is not finite" if not finite else
+               f"not converged after {result.iterations} iterations ({result.stopped})")
+        kept = "" if args.out is None else f"; {args.out} not written"
+        hint = "" if not finite else "; raise --max-iter, or pass --accept-unconverged"
+        fail(f"no usable fit: {why}{kept}{hint}")
+        return EXIT_FAILED
     return EXIT_OK
 
 

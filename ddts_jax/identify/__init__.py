@@ -8,6 +8,7 @@ errors, 95 % intervals and correlations from the Gauss-Newton covariance.  See
 docs/identify.md.
 """
 
+from ._failures import FitError as FitError
 from ._fit import IdentifyResult as IdentifyResult
 from ._fit import identify as identify
 from ._logs import CHANNEL_GROUPS as CHANNEL_GROUPS

@@ -2,9 +2,13 @@
 
 Levenberg-Marquardt is `optimistix.LevenbergMarquardt` on the residual vector, stepped from
 Python (its `init` / `step` / `terminate`, the step jitted once) so that each iteration can be
-reported and the budget `max_iter` enforced.  The Jacobian comes from the residual's custom
-JVP: one forward-mode solve with one tangent per fitted key.  Several starts run together
-under `vmap` (a batch of solves); the start with the smallest loss wins.
+reported and the budget `max_iter` enforced.  Each step evaluates the residual, its Jacobian
+(one forward-mode solve with one tangent per fitted key) and the simulations' `Status` at the
+solver's trial point, and hands the linear model r + J (y - y0) to optimistix: a trial whose
+simulation failed is rejected (and counted in the report), a start that fails raises
+`FitError`.  It stops when the Gauss-Newton step promises no further decrease of the loss
+(`_run_lm`).  Several starts run together under `vmap` (a batch of solves); the start with
+the smallest loss wins.
 """
 
 from __future__ import annotations
@@ -17,7 +21,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 import optimistix as optx
 
 from .._cache import enable_compilation_cache
@@ -25,6 +28,7 @@ from .._commands import AbstractCommand
 from .._errors import InputError, ParameterError
 from .._options import SolverOptions, without_host_callbacks
 from .._params import Params, set_value, validate_params
+from .._status import Status
 from ._logs import Log, column_group
 from ._loss import (
     Problem,
@@ -32,9 +36,8 @@ from ._loss import (
     dvalue_dtheta,
     from_theta,
     initial_values,
-    residuals,
     residuals_and_jacobian,
-    residuals_plain,
+    residuals_jacobian_status,
     to_theta,
 )
 from ._uncertainty import (
@@ -47,6 +50,10 @@ from ._uncertainty import (
 OPTIMIZERS = ("lm", "adam")
 _TAGS: frozenset = frozenset()
 _OPTIONS = {"jac": "fwd"}
+_DEBUG = False
+#: Levenberg-Marquardt has converged when the full Gauss-Newton step at an accepted point
+#: would move the parameters by less than this many standard errors (`_run_lm`)
+STEP_TOL_SE = 0.05
 
 
 @dataclasses.dataclass
@@ -55,9 +62,12 @@ class IdentifyResult:
 
     Per fitted key (in `keys` order): `initial`, `estimate`, `std_error`, `ci95_low`,
     `ci95_high`; `correlation` (p, p); `rms_before` / `rms_after`: RMS residual per channel
-    group in its unit (m, Pa, rad/m mixed for pose); `iterations`, `converged`,
+    group in its unit (m, m/s, Pa; the pose as `pose_position` in m and `pose_angle` in rad); `iterations`, `converged`,
     `loss_history` (0.5 sum r^2 after each iteration), `wall_s`, `warnings`; `params` the
-    complete fitted parameter set; `theta`, `jacobian`, `residual` at the optimum.
+    complete fitted parameter set; `theta`, `jacobian`, `residual` at the optimum;
+    `stopped`: why the optimiser stopped; `rejected_steps`: trial steps rejected in total,
+    because their simulation failed (`failures`: iteration, log, status, time of the first
+    20) and because the loss did not decrease enough.
     """
 
     keys: tuple[str, ...]
@@ -84,6 +94,8 @@ class IdentifyResult:
     residual: np.ndarray
     optimizer: str
     info: dict
+    stopped: str = ""
+    rejected_steps: dict = dataclasses.field(default_factory=dict)
 
     def report(self) -> dict:
         """The JSON report (plain Python values)."""
@@ -102,6 +114,8 @@ class IdentifyResult:
                              for g in self.rms_after},  # fmt: skip
             "iterations": self.iterations,
             "converged": self.converged,
+            "stopped": self.stopped,
+            "rejected_steps": self.rejected_steps,
             "loss_history": self.loss_history,
             "wall_s": self.wall_s,
             "warnings": self.warnings,
@@ -112,8 +126,13 @@ class IdentifyResult:
 # --- Levenberg-Marquardt ---------------------------------------------------------------------
 
 
-def _fn(y, problem):
-    return residuals(y, problem), None
+def _linearised(y, args):
+    """The residual's Gauss-Newton model at the point `y0` the solver evaluates,
+    r(y0) + J(y0) (y - y0): the step below computes r, J (and the simulations' status) there
+    in one forward-mode solve and hands them to optimistix through this function, which the
+    solver only evaluates (and linearises) at y0."""
+    r, J, y0 = args
+    return r + J @ (y - y0), None
 
 
 def _lm_solver(rtol: float, atol: float) -> optx.LevenbergMarquardt:
@@ -123,19 +142,44 @@ def _lm_solver(rtol: float, atol: float) -> optx.LevenbergMarquardt:
 @eqx.filter_jit
 def _lm_init(solver, ys, problem, n_res: int):
     f_struct = jax.ShapeDtypeStruct((n_res,), jnp.float64)
+    zeros = (jnp.zeros(n_res), jnp.zeros((n_res, ys.shape[1])))
 
     def one(y):
-        return solver.init(_fn, y, problem, _OPTIONS, f_struct, None, _TAGS)
+        return solver.init(_linearised, y, (*zeros, y), _OPTIONS, f_struct, None, _TAGS)
 
     with without_host_callbacks():
         return eqx.filter_vmap(one)(ys)
 
 
+def _gauss_newton_prediction(solver, y, r, J):
+    """At an accepted point: the decrease of the loss 0.5 |r|^2 that the full Gauss-Newton
+    step d = argmin |r + J d| promises, and whether that step is negligible by the solver's
+    own test (optimistix's Cauchy criterion on y, `norm(d / (atol + rtol |y|)) < 1`)."""
+    d = jnp.linalg.lstsq(J, -r)[0]
+    promised = 0.5 * (jnp.sum(r**2) - jnp.sum((r + J @ d) ** 2))
+    small = solver.norm(jnp.abs(d) / (solver.atol + solver.rtol * jnp.abs(y))) < 1
+    return promised, small
+
+
 @eqx.filter_jit
 def _lm_step(solver, ys, states, done, problem):
     def one(y, state, finished):
-        y_new, state_new, _ = solver.step(_fn, y, problem, _OPTIONS, state, _TAGS)
-        term, result = solver.terminate(_fn, y_new, problem, _OPTIONS, state_new, _TAGS)
+        y_eval = state.y_eval  # the trial point optimistix evaluates in this step
+        r, J, status, t_end = residuals_jacobian_status(y_eval, problem)
+        failed = jnp.any(status != Status.OK)
+        # a trial whose simulation failed is rejected: its loss is set far above the current
+        # one (the first step, at the start, is always accepted: the caller stops there)
+        loss_now = 0.5 * jnp.sum(state.f_info.residual**2)
+        high = jnp.full_like(r, jnp.sqrt((4.0 * loss_now + 2e6) / r.size))
+        r_used = jnp.where(failed & ~state.first_step, high, r)
+        y_new, state_new, _ = solver.step(_linearised, y, (r_used, J, y_eval), _OPTIONS,
+                                          state, _TAGS)  # fmt: skip
+        term, result = solver.terminate(_linearised, y_new, (r_used, J, y_eval), _OPTIONS,
+                                        state_new, _TAGS)  # fmt: skip
+        accepted = state_new.num_accepted_steps > state.num_accepted_steps
+        promised, small = _gauss_newton_prediction(solver, y_eval, r, J)
+        promised = jnp.where(accepted, promised, jnp.inf)
+        small = accepted & small
         keep = lambda a, b: jax.tree.map(  # noqa: E731
             lambda u, v: jnp.where(finished, u, v), a, b)
         y_out = jnp.where(finished, y, y_new)
@@ -143,14 +187,16 @@ def _lm_step(solver, ys, states, done, problem):
         old_arrays, _ = eqx.partition(state, eqx.is_array)
         state_out = eqx.combine(keep(old_arrays, state_arrays), state_static)
         res = state_out.f_info.residual
-        return y_out, state_out, finished | term, result, 0.5 * jnp.sum(res**2)
+        trial = {"loss": 0.5 * jnp.sum(r**2), "accepted": accepted, "status": status,
+                 "t_end": t_end, "promised": promised, "small_step": small}  # fmt: skip
+        return y_out, state_out, finished | term, result, 0.5 * jnp.sum(res**2), trial
 
     with without_host_callbacks():
         return eqx.filter_vmap(one)(ys, states, done)
 
 
 def _jacobian_of(state):
-    return state.f_info.jac.as_matrix()
+    return state.f_info.jac.as_matrix()  # (the linearised model's J: that of the residual)
 
 
 # --- the public entry point ---------------------------------------------------------------
@@ -229,12 +275,15 @@ def identify(
     ys = jnp.asarray(np.stack(thetas))
     n_res = sum(int(np.prod(log.data.shape)) for log in problem.logs)
 
+    sources = [entry["source"] for entry in info["logs"]]
     if optimizer == "lm":
-        theta, J, r, r0, iterations, converged, history = _run_lm(
-            problem, ys, n_res, max_iter, rtol, atol, progress)  # fmt: skip
+        theta, J, r, r0, iterations, converged, history, extra = _run_lm(
+            problem, ys, n_res, max_iter, rtol, atol, progress, sources)  # fmt: skip
     else:
-        theta, J, r, r0, iterations, converged, history = _run_adam(
-            problem, ys, max_iter, learning_rate, rtol, progress)  # fmt: skip
+        from ._adam import run_adam
+
+        theta, J, r, r0, iterations, converged, history, extra = run_adam(
+            problem, ys, max_iter, learning_rate, rtol, progress, sources)  # fmt: skip
 
     # uncertainty
     gn = gauss_newton_covariance(J, r, noise_known=noise_known)
@@ -257,6 +306,7 @@ def identify(
         validate_params(fitted, "fitted parameters")
     except ParameterError as err:
         warnings.append(f"the fitted parameters are not physically valid: {err}")
+    warnings += extra["dropped_starts"]
     if not converged:
         warnings.append(f"not converged in {iterations} iterations (raise --max-iter)")
     return IdentifyResult(
@@ -266,7 +316,8 @@ def identify(
         rms_after=_rms(problem, r), iterations=iterations, converged=converged,
         loss_history=history, wall_s=time.perf_counter() - t_start, warnings=warnings,
         params=fitted, theta=theta, theta0=theta0, jacobian=J, residual=r,
-        optimizer=optimizer, info=info,
+        optimizer=optimizer, info=info, stopped=extra["stopped"],
+        rejected_steps=extra["rejected_steps"],
     )  # fmt: skip
 
 
@@ -294,29 +345,88 @@ def _removed_message(removed: Mapping) -> str:
     return "identify: " + "; ".join(parts)
 
 
-def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, patience=4):
+def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patience=4):
+    """Levenberg-Marquardt from Python, one jitted step per iteration (all starts at once).
+
+    Stops a start when (a) optimistix's Cauchy test fires on an accepted step; (b) at an
+    accepted point the full Gauss-Newton step d = argmin |r + J d| is negligible: it
+    promises a loss decrease 0.5 d^T J^T J d of at most max(rtol * loss + atol,
+    0.5 STEP_TOL_SE^2 s^2) (it would move theta by less than STEP_TOL_SE standard errors,
+    s^2 = 2 loss / (N - p)), or is below optimistix's own tolerance on y,
+    `norm(|d| / (atol + rtol |y|)) < 1`: the loss and the parameters stop changing, which
+    saves the steps an LM solver otherwise takes, and rejects, at the solver's noise floor
+    while its trust region shrinks; or (c) `patience` iterations pass without a relative
+    decrease above rtol (a stall).  A trial whose simulation failed is
+    rejected and recorded; a start that fails raises `FitError` (every start failed) or is
+    dropped with a warning."""
+    from ._failures import FitError, failure_detail, first_failure
+
     solver = _lm_solver(rtol, atol)
     states = _lm_init(solver, ys, problem, n_res)
+    n_eff = sum(int(np.sum(np.asarray(log.weight) > 0)) for log in problem.logs)
     n_starts = ys.shape[0]
     done = np.zeros(n_starts, dtype=bool)
+    why = [""] * n_starts  # how each start stopped
     losses: list[np.ndarray] = []  # loss of every start after each iteration
     history: list[float] = []
+    rejected = [{"total": 0, "failed_simulation": 0, "no_decrease": 0, "failures": []}
+                for _ in range(n_starts)]  # fmt: skip
+    dropped: list[str] = []
     r0 = None
     it = 0
     for it in range(1, max_iter + 1):
-        ys, states, term, _, loss = _lm_step(solver, ys, states, jnp.asarray(done), problem)
+        was_done = done.copy()
+        ys, states, term, _, loss, trial = _lm_step(solver, ys, states, jnp.asarray(done),
+                                                    problem)  # fmt: skip
+        trial = jax.tree.map(np.asarray, trial)
         loss = np.where(np.isfinite(np.asarray(loss)), np.asarray(loss), np.inf)
-        losses.append(loss)
         if it == 1:
+            # the first step evaluates every start; a start that fails cannot be improved
+            fails = [first_failure(trial["status"][i], trial["t_end"][i]) for i in range(n_starts)]
+            if all(f is not None for f in fails):
+                k, code, t = fails[0]
+                raise FitError(sources[k], code, t, failure_detail(problem, ys[0], k))
+            for i, f in enumerate(fails):
+                if f is not None:
+                    k, code, t = f
+                    done[i], loss[i], why[i] = True, np.inf, "failed"
+                    dropped.append(f"start {i + 1} dropped: its simulation of {sources[k]} "
+                                   f"failed ({Status(code).message} at t = {t:.6g} s)")
             r0 = np.asarray(states.f_info.residual[0])  # the first step evaluates at y0
-        # optimistix's Cauchy test, or a stall: `patience` iterations without a relative
-        # decrease of the loss above rtol (at the noise floor of the solve every trial step
-        # is rejected and the trust region only shrinks)
+        else:
+            for i in np.flatnonzero(~was_done & ~trial["accepted"]):
+                rec = rejected[i]
+                rec["total"] += 1
+                f = first_failure(trial["status"][i], trial["t_end"][i])
+                if f is None:
+                    rec["no_decrease"] += 1
+                else:
+                    rec["failed_simulation"] += 1
+                    if len(rec["failures"]) < 20:
+                        rec["failures"].append({"iteration": it, "log": sources[f[0]],
+                                                "status": Status(f[1]).message, "t": f[2]})
+        losses.append(loss)
+        if _DEBUG:
+            print("DEBUG", it, loss, {k: v for k, v in trial.items()}, np.asarray(ys))
+        # the Gauss-Newton step would move theta by at most STEP_TOL_SE standard errors:
+        # 0.5 d^T J^T J d = promised, se^2 = s^2 diag((J^T J)^-1), s^2 = 2 loss / (N - p)
+        s2 = 2.0 * loss / max(n_eff - ys.shape[1], 1)
+        promised_ok = trial["promised"] <= np.maximum(rtol * np.abs(loss) + atol,
+                                                      0.5 * STEP_TOL_SE**2 * s2)  # fmt: skip
+        gn = ~was_done & ~done & (promised_ok | trial["small_step"])
+        cauchy = ~was_done & ~done & np.asarray(term)
         stalled = np.zeros(n_starts, dtype=bool)
         if len(losses) > patience:
             before = losses[-1 - patience]
-            stalled = before - loss <= rtol * np.abs(loss) + 1e-300
-        done = done | np.asarray(term) | stalled
+            stalled = ~was_done & ~done & (before - loss <= rtol * np.abs(loss) + 1e-300)
+        for i in range(n_starts):
+            if cauchy[i]:
+                why[i] = "cauchy"
+            elif gn[i]:
+                why[i] = "gauss-newton"
+            elif stalled[i]:
+                why[i] = "stall"
+        done = done | cauchy | gn | stalled
         best = int(np.argmin(loss))
         history.append(float(loss[best]))
         if progress is not None:
@@ -330,64 +440,33 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, patience=4):
     state = jax.tree.map(lambda a: a[best] if eqx.is_array(a) else a, states)
     J = np.asarray(_jacobian_of(state))
     r = np.asarray(state.f_info.residual)
-    return np.asarray(ys[best]), J, r, r0, it, bool(done[best]), history
+    converged = bool(done[best]) and why[best] != "failed"
+    stop = {"cauchy": "the accepted step and the residual change below fit_rtol/fit_atol "
+                      "(optimistix's Cauchy test)",
+            "gauss-newton": f"the Gauss-Newton step is negligible (under {STEP_TOL_SE:g} "
+                            "standard errors, or below fit_rtol/fit_atol)",
+            "stall": f"no relative loss decrease above fit_rtol in {patience} iterations",
+            "": f"iteration budget ({max_iter}) spent"}.get(why[best], why[best])  # fmt: skip
+    extra = {"stopped": stop, "rejected_steps": rejected[best], "dropped_starts": dropped}
+    return np.asarray(ys[best]), J, r, r0, it, converged, history, extra
 
 
 _rj = eqx.filter_jit(residuals_and_jacobian)
 
 
-@eqx.filter_jit
-def _loss_grad_rev(theta, problem):
-    def loss(th):
-        r = residuals_plain(th, problem)
-        return 0.5 * jnp.sum(r**2)
-
-    with without_host_callbacks():
-        return jax.value_and_grad(loss)(theta)
-
-
-def _run_adam(problem, ys, max_iter, learning_rate, rtol, progress):
-    # Forward mode for a few parameters (one batched solve per gradient), reverse mode
-    # (checkpointed adjoint) for many.
-    p = ys.shape[1]
-    schedule = optax.cosine_decay_schedule(learning_rate, max_iter, alpha=0.01)
-    opt = optax.adam(schedule)
-    history: list[float] = []
-    best_theta, best_loss, r0 = None, np.inf, None
-    converged = False
-    thetas = [ys[i] for i in range(ys.shape[0])]
-    # several starts run one after another (adam is the fallback for many parameters,
-    # where a batch of forward-mode solves would be too large)
-    it = 0
-    for k, theta in enumerate(thetas):
-        state = opt.init(theta)
-        prev = None
-        for it in range(1, max_iter + 1):
-            if p <= 16:
-                r, J = _rj(theta, problem)
-                loss, g = 0.5 * jnp.sum(r**2), J.T @ r
-            else:
-                loss, g = _loss_grad_rev(theta, problem)
-            loss_f = float(loss)
-            if k == 0 and it == 1:
-                r0 = np.asarray(r) if p <= 16 else np.asarray(residuals_plain(theta, problem))
-            if loss_f < best_loss:
-                best_loss, best_theta = loss_f, theta
-            history.append(min(best_loss, loss_f))
-            if progress is not None:
-                progress(it, loss_f, f"start {k + 1}, {values_text(problem, theta)}")
-            updates, state = opt.update(g, state)
-            theta = optax.apply_updates(theta, updates)
-            if prev is not None and abs(prev - loss_f) <= rtol * max(loss_f, 1e-300):
-                converged = True
-                break
-            prev = loss_f
-    r, J = _rj(best_theta, problem)
-    return (np.asarray(best_theta), np.asarray(J), np.asarray(r), r0, it, converged, history)
+def rms_group(column: str) -> str:
+    """The group of a column in the RMS summary: its channel group, the pose split into
+    `pose_position` (m) and `pose_angle` (rad) so that no figure mixes m and rad."""
+    if column in ("x_I", "y_I", "z_I"):
+        return "pose_position"
+    if column in ("theta", "psi", "phi"):
+        return "pose_angle"
+    return column_group(column)
 
 
 def _rms(problem: Problem, r: np.ndarray | None) -> dict[str, float]:
-    """RMS residual per channel group in physical units (masked samples left out)."""
+    """RMS residual per channel group in physical units (masked samples left out; the pose
+    as positions and angles apart, `rms_group`)."""
     if r is None:
         return {}
     r = np.asarray(r)
@@ -404,7 +483,7 @@ def _rms(problem: Problem, r: np.ndarray | None) -> dict[str, float]:
             if not np.any(ok):
                 continue
             phys = rj[ok] / w[ok, j]
-            g = column_group(col)
+            g = rms_group(col)
             sums[g] = sums.get(g, 0.0) + float(np.sum(phys**2))
             counts[g] = counts.get(g, 0) + int(ok.sum())
     return {g: float(np.sqrt(sums[g] / counts[g])) for g in sums}

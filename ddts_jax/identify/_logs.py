@@ -58,6 +58,21 @@ def column_group(column: str) -> str | None:
     return None
 
 
+def channel_names() -> list[str]:
+    """Every name `channels=` / `--channels` accepts: the groups, then their columns."""
+    return [*CHANNEL_GROUPS, *(c for cols in CHANNEL_GROUPS.values() for c in cols)]
+
+
+def check_channel(name: str) -> None:
+    """`InputError` with the closest valid name for a name that is neither a channel group
+    nor a column (e.g. `lp`: did you mean 'l_p'?)."""
+    if name in CHANNEL_GROUPS or column_group(name) is not None:
+        return
+    raise InputError(argument="channels", value=name,
+                     what=f"unknown channel (groups: {', '.join(CHANNEL_GROUPS)}, or a column "
+                          f"such as l_p_3){did_you_mean(name, channel_names())}")  # fmt: skip
+
+
 @dataclasses.dataclass(frozen=True)
 class Log:
     """A log resampled onto the uniform grid `t = t0 + arange(n) / rate`.
@@ -336,6 +351,7 @@ def load_log(
         chans[name], masks[name] = values, mask
 
     for want in channels or ():
+        check_channel(want)
         cols = CHANNEL_GROUPS.get(want, (want,))
         missing = [c for c in cols if c not in chans]
         if missing:

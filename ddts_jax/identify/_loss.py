@@ -31,7 +31,14 @@ from .._options import UNSET, SolverOptions, resolve_options, without_host_callb
 from .._params import Params, get_value, numeric_keys, set_value
 from .._schema import did_you_mean
 from .._simulate import simulate
-from ._logs import CHANNEL_GROUPS, DEFAULT_CHANNELS, Log, column_group, estimate_sigma
+from ._logs import (
+    CHANNEL_GROUPS,
+    DEFAULT_CHANNELS,
+    Log,
+    check_channel,
+    column_group,
+    estimate_sigma,
+)
 
 #: keys whose sign is free (fitted linearly); every other scalar key is a non-negative
 #: physical quantity, fitted in log space.
@@ -41,7 +48,9 @@ _GROUP_FIELD = {"pose": "pose", "l_p": "l_p", "ldot_p": "ldot_p", "p1": "p1", "p
                 "dp": "dp"}  # fmt: skip
 #: smallest noise level per group (noise-free synthetic logs would otherwise give 0).
 SIGMA_FLOOR = {"pose": 1e-9, "l_p": 1e-9, "ldot_p": 1e-9, "p1": 1e-2, "p2": 1e-2, "dp": 1e-2}
-#: residual of a sample the simulation did not reach (a failed trial): large, finite.
+#: residual of a sample the simulation did not reach (a failed trial): large, finite.  The
+#: optimisers do not rely on it: Levenberg-Marquardt rejects every trial whose simulation
+#: failed (its `Status`), and `identify` raises `FitError` when the start fails.
 FAILED_RESIDUAL = 1e3
 
 
@@ -127,11 +136,12 @@ def params_at(problem: Problem, theta) -> Params:
 # --- simulation and residuals ----------------------------------------------------------------
 
 
-def predict(problem: Problem, theta, *, forward: bool = False) -> tuple[Array, ...]:
-    """Simulated columns of every log at `theta`: a tuple of (time, m) arrays (NaN after a
-    failure)."""
+def simulate_logs(problem: Problem, theta, *, forward: bool = False):
+    """Simulated columns of every log at `theta` (a tuple of (time, m) arrays, NaN after a
+    failure), and per log the `Status` (int32 (L,)) and the time reached (`t_end`, the
+    failure time when the status is not OK; (L,))."""
     params = params_at(problem, theta)
-    out = []
+    out, status, t_end = [], [], []
     for log in problem.logs:
         sol = simulate(
             params, log.command, log.t1, t0=log.t0, rate=log.rate, throw=False,
@@ -142,7 +152,15 @@ def predict(problem: Problem, theta, *, forward: bool = False) -> tuple[Array, .
         if sim.shape != log.data.shape:  # the grid and the solver's sample times disagree
             raise ValueError(f"simulated {sim.shape} samples, log has {log.data.shape}")
         out.append(sim)
-    return tuple(out)
+        status.append(jnp.asarray(sol.status, dtype=jnp.int32))
+        t_end.append(jnp.asarray(sol.t_end, dtype=jnp.float64))
+    return tuple(out), jnp.stack(status), jnp.stack(t_end)
+
+
+def predict(problem: Problem, theta, *, forward: bool = False) -> tuple[Array, ...]:
+    """Simulated columns of every log at `theta`: a tuple of (time, m) arrays (NaN after a
+    failure)."""
+    return simulate_logs(problem, theta, forward=forward)[0]
 
 
 def _residuals_of(problem: Problem, sims) -> Array:
@@ -159,13 +177,26 @@ def residuals_plain(theta, problem: Problem) -> Array:
     return _residuals_of(problem, predict(problem, theta))
 
 
-def residuals_and_jacobian(theta, problem: Problem) -> tuple[Array, Array]:
-    """The residual vector (N,) and its Jacobian (N, p) by forward mode through the solve."""
-    f = lambda th: _residuals_of(problem, predict(problem, th, forward=True))  # noqa: E731
+def residuals_jacobian_status(theta, problem: Problem):
+    """The residual vector (N,), its Jacobian (N, p) by forward mode through the solve, and
+    per log the `Status` (int32 (L,)) and the time reached (L,) of the simulation at
+    `theta` (one batched forward-mode solve, one tangent per fitted key)."""
+
+    def f(th):
+        sims, status, t_end = simulate_logs(problem, th, forward=True)
+        return _residuals_of(problem, sims), (status, t_end)
+
     basis = jnp.eye(theta.size, dtype=theta.dtype)
     with without_host_callbacks():  # (the derivative of the event root find: `_options.py`)
-        r, jt = jax.vmap(lambda v: jax.jvp(f, (theta,), (v,)))(basis)
-    return r[0], jt.T
+        r, jt, (status, t_end) = jax.vmap(
+            lambda v: jax.jvp(f, (theta,), (v,), has_aux=True))(basis)  # fmt: skip
+    return r[0], jt.T, status[0], t_end[0]
+
+
+def residuals_and_jacobian(theta, problem: Problem) -> tuple[Array, Array]:
+    """The residual vector (N,) and its Jacobian (N, p) by forward mode through the solve."""
+    r, J, _, _ = residuals_jacobian_status(theta, problem)
+    return r, J
 
 
 @eqx.filter_custom_jvp
@@ -198,14 +229,8 @@ def expand_channels(channels: Sequence[str] | None, log: Log) -> list[str]:
         channels = wanted
     cols: list[str] = []
     for ch in channels:
-        group_cols = CHANNEL_GROUPS.get(ch)
-        if group_cols is None:
-            if column_group(ch) is None:
-                choices = ", ".join(CHANNEL_GROUPS)
-                raise InputError(argument="channels", value=ch,
-                                 what=f"unknown channel (groups: {choices}, or a column such "
-                                      f"as l_p_3){did_you_mean(ch, CHANNEL_GROUPS)}")  # fmt: skip
-            group_cols = (ch,)
+        check_channel(ch)
+        group_cols = CHANNEL_GROUPS.get(ch, (ch,))
         for c in group_cols:
             if c not in log.channels:
                 raise InputError(f"{log.source}: requested channel {ch!r} missing: no column {c!r}")

@@ -17,23 +17,31 @@ from ._loss import predict
 _UNITS = {"l_p": (("m", 1.0), ("mm", 1e3)), "ldot_p": (("m/s", 1.0), ("mm/s", 1e3)),
           "p1": (("MPa", 1e-6), ("kPa", 1e-3)), "p2": (("MPa", 1e-6), ("kPa", 1e-3)),
           "dp": (("MPa", 1e-6), ("kPa", 1e-3))}  # fmt: skip
-_POSE_UNITS = {"x_I": (("m", 1.0), ("mm", 1e3)), "y_I": (("m", 1.0), ("mm", 1e3)),
-               "z_I": (("m", 1.0), ("mm", 1e3)), "theta": (("rad", 1.0), ("mrad", 1e3)),
-               "psi": (("rad", 1.0), ("mrad", 1e3)),
-               "phi": (("rad", 1.0), ("mrad", 1e3))}  # fmt: skip
+#: the pose is drawn as two groups: positions (m, residual mm) and angles (mrad, residual
+#: mrad; table angles are milliradians)
+_POSE_GROUPS = {"x_I": "pose position", "y_I": "pose position", "z_I": "pose position",
+                "theta": "pose angle", "psi": "pose angle", "phi": "pose angle"}  # fmt: skip
+_UNITS["pose position"] = (("m", 1.0), ("mm", 1e3))
+_UNITS["pose angle"] = (("mrad", 1e3), ("mrad", 1e3))
 
 _predict = eqx.filter_jit(predict)
 
 
+def plot_group(column: str) -> str:
+    """The panel row of a column: its channel group, the pose split into positions and
+    angles (so that no row mixes m and rad)."""
+    return _POSE_GROUPS.get(column) or column_group(column)
+
+
 def _units_of(column: str):
-    group = column_group(column)
-    return _POSE_UNITS[column] if group == "pose" else _UNITS[group]
+    return _UNITS[plot_group(column)]
 
 
 def plot_fit(problem, result, *, log_index: int = 0, title: str | None = None) -> Figure:
     """Every fitted channel of log `log_index`, with its residual.
 
-    One column per leg (pose: per component), two rows per channel group: the measured
+    One column per leg (pose: per component), two rows per channel group (the pose as two
+    groups: positions in m, angles in mrad): the measured
     samples (grey dots), the simulation with the initial (red, dashed) and the fitted (blue)
     parameters; below, the residual measured - simulated (initial: red, fitted: blue) in a
     finer unit (mm, kPa, mrad).  Masked samples are left out.  Last row: the loss
@@ -49,7 +57,7 @@ def plot_fit(problem, result, *, log_index: int = 0, title: str | None = None) -
     w = np.asarray(log.weight)
     groups: dict[str, list[int]] = {}
     for j, c in enumerate(log.columns):
-        groups.setdefault(column_group(c), []).append(j)
+        groups.setdefault(plot_group(c), []).append(j)
     ncol = max(len(js) for js in groups.values())
     nrow = 2 * len(groups) + 1
     fig = Figure(figsize=(2.7 * ncol + 0.6, 2.0 * nrow + 0.6), layout="constrained")
@@ -65,7 +73,7 @@ def plot_fit(problem, result, *, log_index: int = 0, title: str | None = None) -
             ax.plot(t, after[:, j] * f, "-", color="tab:blue", lw=1.0)
             ax.set_title(log.columns[j], fontsize=9)
             ax.tick_params(labelsize=7)
-            if c_i == 0:
+            if c_i == 0:  # (a row shares its unit: the pose is split into two rows)
                 ax.set_ylabel(f"{group} [{unit}]", fontsize=8)
             ax.grid(True, alpha=0.3)
             rx = fig.add_subplot(grid[2 * g_i + 1, c_i], sharex=ax)

@@ -22,7 +22,7 @@ from .._units import format_value, format_with_error, param_unit
 
 #: unit of each channel group's residuals (SI, as in the logs)
 GROUP_UNITS = {"l_p": "m", "ldot_p": "m/s", "p1": "Pa", "p2": "Pa", "dp": "Pa",
-               "pose": "m or rad"}  # fmt: skip
+               "pose_position": "m", "pose_angle": "rad"}  # fmt: skip
 
 
 def format_estimates(result) -> list[str]:
@@ -50,6 +50,12 @@ def format_report(result, *, min_correlation: float = 0.5, warnings: bool = True
     state = "converged" if result.converged else "NOT converged"
     lines = [f"ddts identify: {state} after {result.iterations} iterations "
              f"({result.optimizer}), {result.wall_s:.1f} s"]  # fmt: skip
+    if getattr(result, "stopped", ""):
+        lines.append(f"stopped: {result.stopped}")
+    if getattr(result, "rejected_steps", None):
+        from ._failures import rejection_text
+
+        lines.append(rejection_text(result.rejected_steps))
     lines.append("estimate +- standard error (95 % interval); initial value (change):")
     lines += [f"  {s}" for s in format_estimates(result)]
     p = len(result.keys)
