@@ -18,6 +18,7 @@ from ddts_jax.identify import FitError, identify, load_log
 from ddts_jax.io import save_results
 
 T1, RATE = 1.0, 200.0
+KEYS = ("hydraulics.beta_e", "friction.F_f")  # one problem shape: one compile for the module
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +39,7 @@ def test_unstable_start_is_exit_1_with_the_reason(params, log_file, tmp_path, ca
     ddts.save_params(ddts.set_value(params, "servo.K_g", 3.0), init)
     out, report = tmp_path / "fit.toml", tmp_path / "report.json"
     rc = main(["identify", "--log", str(log_file), "--params", str(init),
-               "--fit", "hydraulics.beta_e,friction.F_f", "--channels", "l_p,dp",
+               "--fit", ",".join(KEYS), "--channels", "l_p,dp",
                "--max-iter", "5", "--out", str(out), "--report", str(report)])  # fmt: skip
     err = capsys.readouterr().err
     assert rc == 1, err
@@ -55,10 +56,33 @@ def test_library_raises_fit_error_naming_log_status_time(params, log_file):
     log = load_log(log_file)
     start = ddts.set_value(params, "servo.K_g", 3.0)
     with pytest.raises(FitError) as info:
-        identify([log], start, ("hydraulics.beta_e",), channels=("l_p", "dp"), max_iter=3)
+        identify([log], start, KEYS, channels=("l_p", "dp"), max_iter=3)
     err = info.value
     assert err.log == str(log_file) and err.status != ddts.Status.OK
     assert 0.0 < err.t < T1
+
+
+def test_unconverged_fit_is_exit_1_unless_accepted(params, log_file, tmp_path, capsys):
+    """One iteration from 20 % off cannot converge: exit 1, the summary says NOT converged,
+    the report is written (converged: false) and the fitted file is not; with
+    --accept-unconverged exit 0 and the file written.  Before: exit 0 and fit.toml."""
+    init = tmp_path / "init.toml"
+    start = ddts.set_value(params, "hydraulics.beta_e", 1.2 * float(params.hydraulics.beta_e))
+    ddts.save_params(start, init)
+    out, report = tmp_path / "fit.toml", tmp_path / "report.json"
+    argv = ["identify", "--log", str(log_file), "--params", str(init), "--fit", ",".join(KEYS),
+            "--channels", "l_p,dp", "--max-iter", "1", "--out", str(out),
+            "--report", str(report)]  # fmt: skip
+    rc = main(argv)
+    captured = capsys.readouterr()
+    assert rc == 1, captured.err
+    assert "NOT converged after 1 iterations" in captured.out
+    last = captured.err.strip().splitlines()[-1]
+    assert last.startswith("ddts: no usable fit: not converged after 1 iterations")
+    assert "--accept-unconverged" in last and str(out) in last
+    assert not out.exists() and json.loads(report.read_text())["converged"] is False
+    assert main(argv + ["--accept-unconverged"]) == 0
+    assert out.exists()
 
 
 def test_unknown_channel_suggests_the_close_name(log_file, capsys):
@@ -97,3 +121,49 @@ def test_fit_plot_keeps_positions_and_angles_apart(params, log_file, tmp_path):
     truth = np.asarray(load_log(log_file).channels["theta"])
     np.testing.assert_allclose(data, 1e3 * truth[np.isfinite(truth)], rtol=1e-12)
     (tmp_path / "pose_fit.png").write_bytes(figure_bytes(fig, ".png"))
+
+
+def test_trial_step_into_a_failing_region_is_rejected(monkeypatch):
+    """Levenberg-Marquardt (optimistix, the fit's own step) on a residual whose 'simulation'
+    fails for theta > 1.5 (status STROKE at t = 0.25 s): r = exp(theta) - e from theta = -2,
+    where the Gauss-Newton steps grow (e^(1 - theta) - 1) and land in the failing region.  Before,
+    the failed trial was a finite residual the trust region judged by its size; now it is
+    rejected because it failed, the fit goes on from the last accepted point, converges to
+    theta = 1, and the report counts the rejections and names their cause."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from ddts_jax.identify import _fit
+    from ddts_jax.identify._failures import rejection_text
+
+    class FakeLog(eqx.Module):
+        weight: jnp.ndarray
+
+    class FakeProblem(eqx.Module):
+        logs: tuple
+
+    def fake(theta, problem):
+        x = theta[0]
+        bad = x > 1.5
+        r = jnp.where(bad, jnp.full(4, 1e3), jnp.full(4, jnp.exp(x) - jnp.e))
+        J = jnp.where(bad, 0.0, jnp.exp(x)) * jnp.ones((4, 1))
+        status = jnp.where(bad, ddts.Status.STROKE, ddts.Status.OK).astype(jnp.int32)[None]
+        return r, J, status, jnp.where(bad, 0.25, 1.0)[None]
+
+    monkeypatch.setattr(_fit, "residuals_jacobian_status", fake)
+    problem = FakeProblem(logs=(FakeLog(weight=jnp.ones((4, 1))),))
+    theta, _, r, _, iterations, converged, history, extra = _fit._run_lm(
+        problem, jnp.array([[-2.0]]), 4, 50, 1e-8, 1e-10, None, ["fake.csv"])  # fmt: skip
+    assert converged and abs(theta[0] - 1.0) < 1e-6, (theta, history)
+    rejected = extra["rejected_steps"]
+    assert rejected["failed_simulation"] >= 1 and rejected["total"] >= rejected["failed_simulation"]
+    first = rejected["failures"][0]
+    assert first["iteration"] >= 2  # (the first iteration evaluates the start)
+    assert first == {"iteration": first["iteration"], "log": "fake.csv",
+                     "status": "stroke limit exceeded", "t": 0.25}  # fmt: skip
+    # the loss never went up: every accepted point is one whose simulation succeeded
+    assert all(b <= a for a, b in zip(history, history[1:]))
+    text = rejection_text(rejected)
+    assert text.startswith(f"{rejected['total']} trial step(s) rejected: ")
+    assert (f"because the simulation failed (first: iteration {first['iteration']}, "
+            "fake.csv: stroke limit exceeded at t = 0.25 s)") in text

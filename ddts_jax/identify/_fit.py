@@ -50,10 +50,12 @@ from ._uncertainty import (
 OPTIMIZERS = ("lm", "adam")
 _TAGS: frozenset = frozenset()
 _OPTIONS = {"jac": "fwd"}
-_DEBUG = False
 #: Levenberg-Marquardt has converged when the full Gauss-Newton step at an accepted point
 #: would move the parameters by less than this many standard errors (`_run_lm`)
 STEP_TOL_SE = 0.05
+#: a stall (no decrease for `patience` iterations) counts as converged only when the last
+#: accepted point's Gauss-Newton step is shorter than this many standard errors
+STALL_TOL_SE = 1.0
 
 
 @dataclasses.dataclass
@@ -356,7 +358,9 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
     `norm(|d| / (atol + rtol |y|)) < 1`: the loss and the parameters stop changing, which
     saves the steps an LM solver otherwise takes, and rejects, at the solver's noise floor
     while its trust region shrinks; or (c) `patience` iterations pass without a relative
-    decrease above rtol (a stall).  A trial whose simulation failed is
+    decrease above rtol (a stall: converged where the last accepted point's Gauss-Newton
+    step is within STALL_TOL_SE standard errors, at the solver's noise floor; otherwise
+    stuck, not converged).  A trial whose simulation failed is
     rejected and recorded; a start that fails raises `FitError` (every start failed) or is
     dropped with a warning."""
     from ._failures import FitError, failure_detail, first_failure
@@ -366,6 +370,7 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
     n_eff = sum(int(np.sum(np.asarray(log.weight) > 0)) for log in problem.logs)
     n_starts = ys.shape[0]
     done = np.zeros(n_starts, dtype=bool)
+    failed = np.zeros(n_starts, dtype=bool)  # starts whose first simulation failed
     why = [""] * n_starts  # how each start stopped
     losses: list[np.ndarray] = []  # loss of every start after each iteration
     history: list[float] = []
@@ -373,13 +378,14 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
                 for _ in range(n_starts)]  # fmt: skip
     dropped: list[str] = []
     r0 = None
+    last_promised = np.full(n_starts, np.inf)  # at the last accepted point, in units of s^2
     it = 0
     for it in range(1, max_iter + 1):
         was_done = done.copy()
         ys, states, term, _, loss, trial = _lm_step(solver, ys, states, jnp.asarray(done),
                                                     problem)  # fmt: skip
         trial = jax.tree.map(np.asarray, trial)
-        loss = np.where(np.isfinite(np.asarray(loss)), np.asarray(loss), np.inf)
+        loss = np.where(np.isfinite(np.asarray(loss)) & ~failed, np.asarray(loss), np.inf)
         if it == 1:
             # the first step evaluates every start; a start that fails cannot be improved
             fails = [first_failure(trial["status"][i], trial["t_end"][i]) for i in range(n_starts)]
@@ -389,10 +395,12 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
             for i, f in enumerate(fails):
                 if f is not None:
                     k, code, t = f
-                    done[i], loss[i], why[i] = True, np.inf, "failed"
+                    done[i], failed[i], loss[i], why[i] = True, True, np.inf, "failed"
                     dropped.append(f"start {i + 1} dropped: its simulation of {sources[k]} "
                                    f"failed ({Status(code).message} at t = {t:.6g} s)")
-            r0 = np.asarray(states.f_info.residual[0])  # the first step evaluates at y0
+            # the first step evaluates at y0 (the rms "before": the given start, or the
+            # first start that did not fail)
+            r0 = np.asarray(states.f_info.residual[int(np.argmin(failed))])
         else:
             for i in np.flatnonzero(~was_done & ~trial["accepted"]):
                 rec = rejected[i]
@@ -406,8 +414,6 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
                         rec["failures"].append({"iteration": it, "log": sources[f[0]],
                                                 "status": Status(f[1]).message, "t": f[2]})
         losses.append(loss)
-        if _DEBUG:
-            print("DEBUG", it, loss, {k: v for k, v in trial.items()}, np.asarray(ys))
         # the Gauss-Newton step would move theta by at most STEP_TOL_SE standard errors:
         # 0.5 d^T J^T J d = promised, se^2 = s^2 diag((J^T J)^-1), s^2 = 2 loss / (N - p)
         s2 = 2.0 * loss / max(n_eff - ys.shape[1], 1)
@@ -419,13 +425,20 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
         if len(losses) > patience:
             before = losses[-1 - patience]
             stalled = ~was_done & ~done & (before - loss <= rtol * np.abs(loss) + 1e-300)
+        accepted_now = ~was_done & trial["accepted"]
+        last_promised = np.where(accepted_now, trial["promised"] / np.maximum(s2, 1e-300),
+                                 last_promised)  # fmt: skip
         for i in range(n_starts):
             if cauchy[i]:
                 why[i] = "cauchy"
             elif gn[i]:
                 why[i] = "gauss-newton"
             elif stalled[i]:
-                why[i] = "stall"
+                # a stall is convergence only where the last accepted point's Gauss-Newton
+                # step is within STALL_TOL_SE standard errors (the solver's noise floor);
+                # elsewhere the start is stuck (a plateau, a poor start)
+                ok = last_promised[i] <= 0.5 * STALL_TOL_SE**2
+                why[i] = "stall" if ok else "stuck"
         done = done | cauchy | gn | stalled
         best = int(np.argmin(loss))
         history.append(float(loss[best]))
@@ -440,12 +453,16 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
     state = jax.tree.map(lambda a: a[best] if eqx.is_array(a) else a, states)
     J = np.asarray(_jacobian_of(state))
     r = np.asarray(state.f_info.residual)
-    converged = bool(done[best]) and why[best] != "failed"
+    converged = bool(done[best]) and why[best] not in ("failed", "stuck")
     stop = {"cauchy": "the accepted step and the residual change below fit_rtol/fit_atol "
                       "(optimistix's Cauchy test)",
             "gauss-newton": f"the Gauss-Newton step is negligible (under {STEP_TOL_SE:g} "
                             "standard errors, or below fit_rtol/fit_atol)",
-            "stall": f"no relative loss decrease above fit_rtol in {patience} iterations",
+            "stall": f"no relative loss decrease above fit_rtol in {patience} iterations, "
+                     f"the Gauss-Newton step within {STALL_TOL_SE:g} standard error",
+            "stuck": f"no relative loss decrease above fit_rtol in {patience} iterations "
+                     f"although the Gauss-Newton step is longer than {STALL_TOL_SE:g} "
+                     "standard error (a plateau or a poor start: not converged)",
             "": f"iteration budget ({max_iter}) spent"}.get(why[best], why[best])  # fmt: skip
     extra = {"stopped": stop, "rejected_steps": rejected[best], "dropped_starts": dropped}
     return np.asarray(ys[best]), J, r, r0, it, converged, history, extra
