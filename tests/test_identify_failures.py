@@ -167,3 +167,21 @@ def test_trial_step_into_a_failing_region_is_rejected(monkeypatch):
     assert text.startswith(f"{rejected['total']} trial step(s) rejected: ")
     assert (f"because the simulation failed (first: iteration {first['iteration']}, "
             "fake.csv: stroke limit exceeded at t = 0.25 s)") in text
+
+
+def test_rms_summary_keeps_positions_and_angles_apart():
+    """The RMS residual per group: the pose as pose_position (m) and pose_angle (rad),
+    never one figure of metres and radians (before: one 'pose' entry, unit 'm or rad')."""
+    from types import SimpleNamespace
+
+    from ddts_jax.identify._report import GROUP_UNITS, rms_by_group
+
+    cols = ("x_I", "y_I", "z_I", "theta", "psi", "phi")
+    n = 4
+    log = SimpleNamespace(weight=np.full((n, 6), 2.0), columns=cols)  # sigma = 0.5
+    # normalised residuals: 2e-3 on positions (1e-3 m), 2e-6 on angles (1e-6 rad)
+    r = np.concatenate([np.full(n, 2e-3)] * 3 + [np.full(n, 2e-6)] * 3)
+    rms = rms_by_group(SimpleNamespace(logs=(log,)), r)
+    assert set(rms) == {"pose_position", "pose_angle"}
+    assert rms["pose_position"] == pytest.approx(1e-3) and rms["pose_angle"] == pytest.approx(1e-6)
+    assert GROUP_UNITS["pose_position"] == "m" and GROUP_UNITS["pose_angle"] == "rad"

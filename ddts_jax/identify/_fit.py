@@ -29,7 +29,7 @@ from .._errors import InputError, ParameterError
 from .._options import SolverOptions, without_host_callbacks
 from .._params import Params, set_value, validate_params
 from .._status import Status
-from ._logs import Log, column_group
+from ._logs import Log
 from ._loss import (
     Problem,
     build_problem,
@@ -40,6 +40,7 @@ from ._loss import (
     residuals_jacobian_status,
     to_theta,
 )
+from ._report import rms_by_group as _rms
 from ._uncertainty import (
     correlation,
     gauss_newton_covariance,
@@ -469,38 +470,3 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
 
 
 _rj = eqx.filter_jit(residuals_and_jacobian)
-
-
-def rms_group(column: str) -> str:
-    """The group of a column in the RMS summary: its channel group, the pose split into
-    `pose_position` (m) and `pose_angle` (rad) so that no figure mixes m and rad."""
-    if column in ("x_I", "y_I", "z_I"):
-        return "pose_position"
-    if column in ("theta", "psi", "phi"):
-        return "pose_angle"
-    return column_group(column)
-
-
-def _rms(problem: Problem, r: np.ndarray | None) -> dict[str, float]:
-    """RMS residual per channel group in physical units (masked samples left out; the pose
-    as positions and angles apart, `rms_group`)."""
-    if r is None:
-        return {}
-    r = np.asarray(r)
-    sums: dict[str, float] = {}
-    counts: dict[str, int] = {}
-    offset = 0
-    for log in problem.logs:
-        w = np.asarray(log.weight)
-        n = w.shape[0]
-        for j, col in enumerate(log.columns):
-            rj = r[offset:offset + n]
-            offset += n
-            ok = w[:, j] > 0
-            if not np.any(ok):
-                continue
-            phys = rj[ok] / w[ok, j]
-            g = rms_group(col)
-            sums[g] = sums.get(g, 0.0) + float(np.sum(phys**2))
-            counts[g] = counts.get(g, 0) + int(ok.sum())
-    return {g: float(np.sqrt(sums[g] / counts[g])) for g in sums}

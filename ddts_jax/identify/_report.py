@@ -1,5 +1,8 @@
 """Text report of an identification and the fitted parameter file (host side).
 
+`rms_by_group(problem, r)`: the RMS residual per channel group in physical units (the pose as
+positions and angles apart).
+
 `format_report(result)`: what `ddts identify` prints: per key the estimate, its standard error
 and 95 % interval with the digits chosen from the standard error (so the interval's two ends
 differ where they should), the units, the initial value and the change; correlations; RMS
@@ -19,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .._units import format_value, format_with_error, param_unit
+from ._logs import column_group
 
 #: unit of each channel group's residuals (SI, as in the logs)
 GROUP_UNITS = {"l_p": "m", "ldot_p": "m/s", "p1": "Pa", "p2": "Pa", "dp": "Pa",
@@ -78,6 +82,41 @@ def format_report(result, *, min_correlation: float = 0.5, warnings: bool = True
     if warnings:
         lines += [f"warning: {w}" for w in result.warnings]
     return "\n".join(lines)
+
+
+def rms_group(column: str) -> str:
+    """The group of a column in the RMS summary: its channel group, the pose split into
+    `pose_position` (m) and `pose_angle` (rad) so that no figure mixes m and rad."""
+    if column in ("x_I", "y_I", "z_I"):
+        return "pose_position"
+    if column in ("theta", "psi", "phi"):
+        return "pose_angle"
+    return column_group(column)
+
+
+def rms_by_group(problem, r: np.ndarray | None) -> dict[str, float]:
+    """RMS residual per channel group in physical units (masked samples left out; the pose
+    as positions and angles apart, `rms_group`)."""
+    if r is None:
+        return {}
+    r = np.asarray(r)
+    sums: dict[str, float] = {}
+    counts: dict[str, int] = {}
+    offset = 0
+    for log in problem.logs:
+        w = np.asarray(log.weight)
+        n = w.shape[0]
+        for j, col in enumerate(log.columns):
+            rj = r[offset:offset + n]
+            offset += n
+            ok = w[:, j] > 0
+            if not np.any(ok):
+                continue
+            phys = rj[ok] / w[ok, j]
+            g = rms_group(col)
+            sums[g] = sums.get(g, 0.0) + float(np.sum(phys**2))
+            counts[g] = counts.get(g, 0) + int(ok.sum())
+    return {g: float(np.sqrt(sums[g] / counts[g])) for g in sums}
 
 
 # --- the fitted parameter file ---------------------------------------------------------------
