@@ -1,6 +1,7 @@
 """Wall time and iterations of `ddts identify --fit hydraulics.beta_e` on the small case of
 identify_stopping.py (3 s, 500 Hz, noisy log; start 1.2 x beta_e) for two source trees, e.g.
-the commit before the Gauss-Newton stopping test and after, run alternately (each once cold
+the commit before the Gauss-Newton stopping test (`git archive ff68235 ddts_jax | tar -x -C
+/tmp/oldpkg`) and after, run alternately (each once cold
 for the compilation cache, then `--repeat` warm runs each).
 
     python benchmarks/identify_stopping.py ...   # (writes nothing needed here)
