@@ -23,9 +23,10 @@ class FitError(SimulationError):
 
     def __init__(self, log: str, status: int, t: float, detail: str = ""):
         self.log, self.status, self.detail = log, Status(int(status)), detail
-        where = f" ({detail})" if detail else ""
-        super().__init__(f"{log}: simulation failed at the initial parameters: "
-                         f"{self.status.message} at t = {t:.6g} s{where}", None)  # fmt: skip
+        # the legs' text names the time already (once per leg)
+        what = f"{self.status.message}: {detail}" if detail else \
+            f"{self.status.message} at t = {t:.6g} s"
+        super().__init__(f"{log}: simulation failed at the initial parameters: {what}", None)
         self.t = float(t)
 
 
