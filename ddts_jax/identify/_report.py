@@ -1,5 +1,8 @@
 """Text report of an identification and the fitted parameter file (host side).
 
+`rms_by_group(problem, r)`: the RMS residual per channel group in physical units (the pose as
+positions and angles apart).
+
 `format_report(result)`: what `ddts identify` prints: per key the estimate, its standard error
 and 95 % interval with the digits chosen from the standard error (so the interval's two ends
 differ where they should), the units, the initial value and the change; correlations; RMS
@@ -19,10 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from .._units import format_value, format_with_error, param_unit
+from ._logs import column_group
 
 #: unit of each channel group's residuals (SI, as in the logs)
 GROUP_UNITS = {"l_p": "m", "ldot_p": "m/s", "p1": "Pa", "p2": "Pa", "dp": "Pa",
-               "pose": "m or rad"}  # fmt: skip
+               "pose_position": "m", "pose_angle": "rad"}  # fmt: skip
 
 
 def format_estimates(result) -> list[str]:
@@ -50,6 +54,12 @@ def format_report(result, *, min_correlation: float = 0.5, warnings: bool = True
     state = "converged" if result.converged else "NOT converged"
     lines = [f"ddts identify: {state} after {result.iterations} iterations "
              f"({result.optimizer}), {result.wall_s:.1f} s"]  # fmt: skip
+    if getattr(result, "stopped", ""):
+        lines.append(f"stopped: {result.stopped}")
+    if getattr(result, "rejected_steps", None):
+        from ._failures import rejection_text
+
+        lines.append(rejection_text(result.rejected_steps))
     lines.append("estimate +- standard error (95 % interval); initial value (change):")
     lines += [f"  {s}" for s in format_estimates(result)]
     p = len(result.keys)
@@ -72,6 +82,41 @@ def format_report(result, *, min_correlation: float = 0.5, warnings: bool = True
     if warnings:
         lines += [f"warning: {w}" for w in result.warnings]
     return "\n".join(lines)
+
+
+def rms_group(column: str) -> str:
+    """The group of a column in the RMS summary: its channel group, the pose split into
+    `pose_position` (m) and `pose_angle` (rad) so that no figure mixes m and rad."""
+    if column in ("x_I", "y_I", "z_I"):
+        return "pose_position"
+    if column in ("theta", "psi", "phi"):
+        return "pose_angle"
+    return column_group(column)
+
+
+def rms_by_group(problem, r: np.ndarray | None) -> dict[str, float]:
+    """RMS residual per channel group in physical units (masked samples left out; the pose
+    as positions and angles apart, `rms_group`)."""
+    if r is None:
+        return {}
+    r = np.asarray(r)
+    sums: dict[str, float] = {}
+    counts: dict[str, int] = {}
+    offset = 0
+    for log in problem.logs:
+        w = np.asarray(log.weight)
+        n = w.shape[0]
+        for j, col in enumerate(log.columns):
+            rj = r[offset:offset + n]
+            offset += n
+            ok = w[:, j] > 0
+            if not np.any(ok):
+                continue
+            phys = rj[ok] / w[ok, j]
+            g = rms_group(col)
+            sums[g] = sums.get(g, 0.0) + float(np.sum(phys**2))
+            counts[g] = counts.get(g, 0) + int(ok.sum())
+    return {g: float(np.sqrt(sums[g] / counts[g])) for g in sums}
 
 
 # --- the fitted parameter file ---------------------------------------------------------------
