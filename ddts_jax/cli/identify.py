@@ -149,8 +149,7 @@ def _run(args: argparse.Namespace) -> int:
     check_keys(keys, "--fit")
     check_params_command(args)
     start_library()
-    from ..identify._fit import identify
-    from ..identify._logs import load_log, parse_channel_map
+    from ..identify import identify, load_log, parse_channel_map
     from ..io import load_command, load_params
 
     mapping = parse_channel_map(args.map)
@@ -174,7 +173,7 @@ def _run(args: argparse.Namespace) -> int:
 
     say(f"fitting {len(keys)} key(s) to {len(logs)} log(s): the first iteration compiles the "
         "residuals and their Jacobian (cached for later runs) ...")
-    from ..identify._failures import FitError
+    from ..identify import FitError
 
     try:
         result = identify(
@@ -191,7 +190,7 @@ def _run(args: argparse.Namespace) -> int:
 
     outputs = []
     if args.out is not None and usable:
-        from ..identify._report import fitted_values, write_fitted_toml
+        from ..identify import fitted_values, write_fitted_toml
 
         # the input file (or the embedded reference) with only the fitted values replaced
         outputs.append((args.out, lambda path: write_fitted_toml(args.params, path,
@@ -200,8 +199,7 @@ def _run(args: argparse.Namespace) -> int:
         text = json.dumps(result.report(), indent=2, allow_nan=True) + "\n"
         outputs.append((args.report, bytes_writer(text.encode())))
     if args.plot is not None:
-        from ..identify._loss import build_problem
-        from ..identify._plot import plot_fit
+        from ..identify import build_problem, plot_fit
 
         problem, _ = build_problem(logs, params, keys, channels=channels, sigma=sigma or None,
                                    bounds=bounds or None, commands=commands,
@@ -209,7 +207,7 @@ def _run(args: argparse.Namespace) -> int:
         fig = plot_fit(problem, result, title=f"ddts identify: {args.log[0]}")
         outputs.append((args.plot, figure_writer(fig)))
 
-    from ..identify._report import format_report
+    from ..identify import format_report
 
     print(format_report(result, warnings=False))
     for w in result.warnings:

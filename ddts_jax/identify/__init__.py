@@ -4,9 +4,12 @@ Read a log (`load_log`: CSV, Parquet, HDF5, MATLAB, and with the `logs` extra AS
 NI TDMS), resample it onto a uniform grid with missing samples masked, and fit chosen
 parameters so that the simulation reproduces the measured channels (`identify`:
 Levenberg-Marquardt with forward-mode Jacobians through the solve, or Adam), with standard
-errors, 95 % intervals and correlations from the Gauss-Newton covariance.  See
-docs/identify.md.
+errors, 95 % intervals and correlations from the Gauss-Newton covariance; the report
+(`format_report`, `fitted_values`, `write_fitted_toml`) and its figure (`plot_fit`,
+matplotlib, imported on first use).  See docs/identify.md.
 """
+
+import importlib as _importlib
 
 from ._failures import FitError as FitError
 from ._fit import IdentifyResult as IdentifyResult
@@ -20,3 +23,12 @@ from ._loss import Problem as Problem
 from ._loss import build_problem as build_problem
 from ._loss import residuals_and_jacobian as residuals_and_jacobian
 from ._loss import residuals_plain as residuals_plain
+from ._report import fitted_values as fitted_values
+from ._report import format_report as format_report
+from ._report import write_fitted_toml as write_fitted_toml
+
+
+def __getattr__(name: str):
+    if name == "plot_fit":  # matplotlib: on first use
+        return _importlib.import_module("._plot", __name__).plot_fit
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
