@@ -22,7 +22,11 @@ a process it is a guest in (a Python program that imports it).  Its *own* proces
     setting has no per-computation form in jaxlib 0.10.1 (`compile(compiler_options=...)`
     refuses it), so it is a process setting; a Python program that wants it starts Python
     with ``XLA_FLAGS=<SINGLE_KERNEL_LOOPS>``.  `tests/test_xla_settings.py` shows it in
-    effect (the compiled text) and forward solves under it equal to the default's.
+    effect (the compiled text) and forward solves under it equal to the default's.  With
+    jaxlib 0.10.1, reverse-mode derivatives through an adaptive solve come out wrong under
+    it (forward mode and fixed steps are right; the recomputing backward pass of
+    `RecursiveCheckpointAdjoint` is needed to see it): `benchmarks/xla_loop_gradient/`.
+    So no verb that takes reverse-mode derivatives sets it.
 - `EQX_ON_ERROR=nan`: diffrax checks its sample times with `eqx.error_if` on traced values;
   in equinox's default mode those are host callbacks, which JAX keeps out of the persistent
   compilation cache (`_cache.py`) and `jax.export` cannot serialize.  The project's sample
