@@ -172,8 +172,7 @@ def run(args: argparse.Namespace) -> int:
     import tomli_w
 
     from .._commands import TableCommand
-    from ..drive import DriveLimits, iterate
-    from ..drive._result import format_errors
+    from ..drive import DriveLimits, format_errors, iterate
     from ..io import command_to_dict, load_params, read_pose_table
 
     t, poses = read_pose_table(args.target)  # InputError naming the file: exit 2

@@ -18,6 +18,7 @@ from ._frf import (
     regularised_inverse as regularised_inverse,
 )
 from ._grid import SplineMap as SplineMap, knot_grid as knot_grid
+from ._result import format_errors as format_errors
 from ._iterate import (
     METHODS as METHODS,
     DriveResult as DriveResult,
