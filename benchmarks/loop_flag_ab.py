@@ -37,7 +37,7 @@ if path == "fixed":
     f = jax.jit(lambda pb: d.fixed_step_batch(pb, c, t1, dt, save_every=None, metrics=True,
                                               metric_times=ts).metrics)
 else:
-    f = jax.jit(lambda pb: d.simulate_batch(pb, c, t1, rate=100.0, throw=False).l_p)
+    f = lambda pb: d.simulate_batch(pb, c, t1, rate=100.0).l_p  # (compiled inside)
 jax.block_until_ready(f(pb))
 walls = []
 for _ in range(3):
