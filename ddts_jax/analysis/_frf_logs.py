@@ -311,3 +311,46 @@ def frf_rows(est: FRFEstimate, G: np.ndarray | None = None) -> list[list]:
                              float(gm[k]) if gm is not None else float("nan"),
                              float(pm[k]) if pm is not None else float("nan")])  # fmt: skip
     return rows
+
+
+def read_frf(path: str | os.PathLike, group: str = "pose") -> tuple[np.ndarray, np.ndarray]:
+    """Read an FRF table written by `ddts freqresp --from-log --out` (`FRF_COLUMNS`):
+    (frequency_hz (nf,), H (nf, 6, 6) complex, output per input in `POSE_NAMES` order, NaN
+    where an entry is not in the file or not estimated).  `InputError` naming the file for a
+    malformed table."""
+    import csv
+
+    source = str(path)
+    outs = POSE_NAMES if group == "pose" else LEG_OUT
+    ins = POSE_IN if group == "pose" else LEG_IN
+    try:
+        with open(path, encoding="utf-8", newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except FileNotFoundError:
+        raise InputError(f"{source}: file not found") from None
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise InputError(f"{source}: malformed FRF table: {err}") from None
+    need = ("group", "frequency_hz", "output", "input", "re", "im")
+    if not rows or any(c not in rows[0] for c in need):
+        raise InputError(f"{source}: not an FRF table: need the columns {', '.join(need)} "
+                         "(ddts freqresp --from-log ... --out FILE.csv)")  # fmt: skip
+    entries = {}
+    for k, r in enumerate(rows, start=2):
+        if r["group"] != group:
+            continue
+        if r["output"] not in outs or r["input"] not in ins:
+            raise InputError(f"{source}: line {k}: output {r['output']!r} / input "
+                             f"{r['input']!r}: not a {group} FRF entry")  # fmt: skip
+        try:
+            f, re, im = float(r["frequency_hz"]), float(r["re"]), float(r["im"])
+        except (TypeError, ValueError):
+            raise InputError(f"{source}: line {k}: frequency_hz, re, im must be numbers, got "
+                             f"{r['frequency_hz']!r}, {r['re']!r}, {r['im']!r}") from None
+        entries[(f, outs.index(r["output"]), ins.index(r["input"]))] = complex(re, im)
+    if not entries:
+        raise InputError(f"{source}: no {group!r} rows in the FRF table")
+    freqs = np.unique([key[0] for key in entries])
+    H = np.full((freqs.size, 6, 6), np.nan, dtype=complex)
+    for (f, i, j), h in entries.items():
+        H[np.searchsorted(freqs, f), i, j] = h
+    return freqs, H

@@ -84,6 +84,20 @@ iteration, the limits and the largest value of each limited quantity, wall time.
 plot (--plot FILE.png, .pdf or .svg): target and table pose, error before and after,
 error per iteration, and the correction.
 
+On a rig (see docs/drive.md, "Drive iteration on a rig"):
+  --frf FILE  use a measured FRF (the CSV of 'ddts freqresp --from-log ... --out FILE')
+              instead of the model's closed loop; it must cover 2 Hz .. 25 Hz (the taper's
+              end) on every entry of the iterated axes (interpolated onto the drive's grid)
+  --step      one update from what the rig recorded: --drive DRIVE_K.csv (the drive just
+              played, as ddts drive writes it) and --response LOG (the rig's log of it: any
+              format ddts identify reads, with the pose columns x_I ... phi on t = 0 .. the
+              target's end) give --out DRIVE_K1.csv, d += K (r - y); it prints the error of
+              the response given.  No simulation but the limit checks: the drive followed
+              exactly (no simulation) and one simulation of the next drive on the model
+              (--no-model-check skips it), whose error is printed as the model's prediction;
+              a step over a limit is halved, then zeroed, about where it exceeds
+  loop: play drive_k on the rig, record rig_k, ddts drive --step ... --out drive_k+1, repeat
+
 exit status:
   0  success: the plain command ran, the target was not limited at t >= --settle, and no
      limit or failure stopped the iteration
@@ -92,6 +106,23 @@ exit status:
      (one line: what was returned and why); drive, report and plot are still written
   2  bad input (arguments, target, parameter file, output paths); nothing written
 """
+
+
+def add_rig_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--frf", metavar="FILE.csv", type=Path, default=None,
+                   help="measured FRF (CSV of ddts freqresp --from-log --out) instead of the "
+                        "model's (default: the model)")  # fmt: skip
+    p.add_argument("--step", action="store_true",
+                   help="one rig-loop update from --drive and --response (default: iterate "
+                        "on the model)")  # fmt: skip
+    p.add_argument("--drive", metavar="FILE.csv", type=Path, default=None,
+                   help="with --step: the drive just played (CSV as ddts drive writes it)")
+    p.add_argument("--response", metavar="LOG", type=Path, default=None,
+                   help="with --step: the response the rig recorded (a log, formats of ddts "
+                        "identify)")  # fmt: skip
+    p.add_argument("--no-model-check", action="store_true",
+                   help="with --step: skip the simulation of the next drive on the model for "
+                        "the response limits (default: check)")  # fmt: skip
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -136,6 +167,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    default=DEFAULTS["max_command_acceleration"],
                    help="largest commanded leg acceleration |lddot_c|, m/s^2 "
                         f"(default {DEFAULTS['max_command_acceleration']:g})")  # fmt: skip
+    add_rig_arguments(p)
 
 
 def _axes(text: str | None):
@@ -166,6 +198,15 @@ def run(args: argparse.Namespace) -> int:
         raise BadInput("--robust: needs --method frf")
     axes = _axes(args.axes)
     check_params_command(args)
+    if args.frf is not None and args.frf.suffix.lower() != ".csv":
+        raise BadInput(f"--frf {args.frf}: must be the CSV of ddts freqresp --from-log --out")
+    if args.frf is not None and not args.frf.is_file():
+        raise BadInput(f"--frf {args.frf}: file not found")
+    if args.step:
+        return _run_step(args, axes)
+    for flag in ("drive", "response"):
+        if getattr(args, flag) is not None:
+            raise BadInput(f"--{flag}: only with --step")
 
     import tomli_w
 
@@ -197,8 +238,10 @@ def run(args: argparse.Namespace) -> int:
             line += " (rejected" + (f": {rec['violations'][0]}" if rec["violations"] else "") + ")"
         say(line)
 
+    if args.frf is not None:  # its band checked before any compile (exit 2)
+        _check_frf(args.frf, float(t[-1]), args.knot_spacing, axes)
     say(f"drive iteration on {args.target} (t = 0 .. {float(t[-1]):g} s), compiling ...")
-    res = iterate(params, target, float(t[-1]), method=args.method,
+    res = iterate(params, target, float(t[-1]), method=args.method, frf=args.frf,
                   iterations=args.iterations, axes=axes, knot_spacing=args.knot_spacing,
                   rate=args.rate, settle=args.settle, limits=limits, robust=args.robust,
                   progress=progress)  # fmt: skip
@@ -236,6 +279,77 @@ def run(args: argparse.Namespace) -> int:
         fail(res.message())
         return EXIT_FAILED
     print(f"ddts: {res.message()}")
+    return EXIT_OK
+
+
+def _check_frf(path, t1: float, knot_spacing: float, axes) -> None:
+    from ..drive import frequencies, knot_grid, measured_frf
+    from ..drive._iterate import _axes_indices
+
+    tk = knot_grid(t1, knot_spacing)
+    measured_frf(path, frequencies(tk.size, tk[1] - tk[0]), _axes_indices(axes), 25.0)
+
+
+def _limits(args):
+    from ..drive import DriveLimits
+
+    return DriveLimits(stroke_margin=args.stroke_margin, leg_velocity=args.max_leg_velocity,
+                       pressure_deviation=args.max_pressure_deviation * 1e6,
+                       command_acceleration=args.max_command_acceleration)  # fmt: skip
+
+
+def _drive_csv(res) -> bytes:
+    lines = ["t," + ",".join(AXES)]
+    lines += [",".join(repr(float(x)) for x in (ti, *row))
+              for ti, row in zip(res.t_knots, res.values, strict=True)]  # fmt: skip
+    return ("\n".join(lines) + "\n").encode()
+
+
+def _run_step(args, axes) -> int:
+    """--step: one rig-loop update (drive._rig.step)."""
+    for flag in ("drive", "response"):
+        if getattr(args, flag) is None:
+            raise BadInput(f"--step: needs --{flag}")
+    if args.drive.suffix.lower() != ".csv":
+        raise BadInput(f"--drive {args.drive}: must be a drive CSV (.csv) as ddts drive writes")
+    if args.plot is not None:
+        raise BadInput("--plot: not available with --step (the report has the errors)")
+    if args.robust or args.method != "frf":
+        raise BadInput("--step: the FRF update only (no --robust, --method frf)")
+
+    import tomli_w
+
+    from .._commands import TableCommand
+    from ..drive import step
+    from ..io import command_to_dict, load_params, read_pose_table
+
+    t, poses = read_pose_table(args.target)  # InputError naming the file: exit 2
+    if abs(float(t[0])) > 1e-12:
+        raise BadInput(f"--target {args.target}: t starts at {float(t[0]):g} s, must start at 0")
+    tk, values = read_pose_table(args.drive)
+    params = load_params(args.params)
+    target = TableCommand.from_samples(t, poses)
+    res = step(params, target, (tk, values), args.response, frf=args.frf, axes=axes,
+               settle=args.settle, limits=_limits(args), check_model=not args.no_model_check,
+               names={"drive": f"--drive {args.drive}", "response": f"--response {args.response}"})  # fmt: skip
+    outputs = []
+    if res.ok:
+        t1 = float(t[-1])
+        toml_text = ("# DDTS drive written by ddts drive --step (replay: ddts simulate --command "
+                     f"{args.out.with_suffix('.toml').name} --t1 {t1:g}).\n\n")
+        toml_text += tomli_w.dumps(command_to_dict(res.drive, args.out.name))
+        outputs += [(args.out, bytes_writer(_drive_csv(res))),
+                    (args.out.with_suffix(".toml"), bytes_writer(toml_text.encode()))]  # fmt: skip
+    if args.report is not None:
+        rep = res.report() | {"target": str(args.target), "drive": str(args.drive),
+                              "response": str(args.response),
+                              "params": source_name(args.params, "ddts_reference")}
+        outputs.append((args.report, bytes_writer(json.dumps(rep, indent=2).encode())))
+    write_outputs(outputs)
+    if not res.ok:
+        fail(res.message())
+        return EXIT_FAILED
+    print(f"ddts: {res.message()}; next drive {args.out}")
     return EXIT_OK
 
 

@@ -7,7 +7,8 @@ nonlinear model (batched forward-mode autodiff through the solve) in an FRF-prec
 subspace.  Every trial is read through its `Status` (`solution_failure`); the facility
 limits (`DriveLimits`) are enforced locally in time (the target limited in windows where it
 exceeds one, a candidate's step reduced there); `robustness` replays a drive on perturbed
-facilities.  See docs/drive.md.
+facilities.  On a rig: `iterate(..., frf=FILE)` uses a measured FRF, and `step` computes
+the next drive from the response a rig recorded (play, record, step).  See docs/drive.md.
 """
 
 from ._frf import (
@@ -42,6 +43,10 @@ from ._robust import (
     ROBUST_REL as ROBUST_REL,
     perturbed_facilities as perturbed_facilities,
 )
+from ._rig import LOW_HZ as LOW_HZ
+from ._rig import StepResult as StepResult
+from ._rig import measured_frf as measured_frf
+from ._rig import step as step
 from ._robustness import robustness as robustness
 from ._targets import docking_target as docking_target
 

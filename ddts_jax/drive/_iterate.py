@@ -18,6 +18,7 @@ iterate that respects every limit and completed on every facility.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Sequence
 
@@ -35,6 +36,7 @@ from ._frf import closed_loop_frf, frequencies, frf_inverse
 from ._gn import directions, lm_coefficients, response_and_jacobian
 from ._gn import windows as windows_gn
 from ._grid import SplineMap, knot_grid, sample_command, table_command
+from ._rig import measured_frf
 from ._limits import (
     DriveLimits,
     check_kinematics,
@@ -135,6 +137,7 @@ def iterate(
     max_steps: int = 100_000,
     tol: float = 0.0,
     limit_pad: float = 0.05,
+    frf=None,
     progress: Callable[[dict], None] | None = None,
 ) -> DriveResult:
     """Find the command (the drive) that makes the table reproduce the target motion.
@@ -169,6 +172,9 @@ def iterate(
     - `tol`: stop when the peak error is at most `tol`.
     - `limit_pad`: the taper, s, of the windows in which the target or a step is limited
       (at least 3 knot spacings).
+    - `frf`: a measured FRF to use instead of the model's closed loop (a path to the CSV of
+      `ddts freqresp --from-log --out`, or `(frequency_hz, H)`; `_rig.measured_frf`); it
+      must cover 2 Hz .. `f_stop` (else `InputError`, before any simulation).
     - `progress`: called with each iteration's record.
 
     **Returns:** a `DriveResult` (`message()` says what was returned and why; `ok` is False
@@ -203,6 +209,8 @@ def iterate(
 
     external = target.external
     tk = knot_grid(t1, knot_spacing)
+    f = frequencies(tk.size, tk[1] - tk[0])
+    G_measured = measured_frf(frf, f, ax, f_stop) if frf is not None else None
     tf = sample_times(0.0, t1, rate)
     r_k = sample_command(target, tk)
     r_f = sample_command(target, tf)
@@ -327,7 +335,9 @@ def iterate(
             wall_s=time.perf_counter() - t_start,
             settings={"knot_spacing": knot_spacing, "rate": rate, "mu": mu, "f_pass": f_pass,
                       "f_stop": f_stop, "gain": gain, "rtol": rtol, "iterations": int(iterations),
-                      "robust": bool(robust), "t1": t1, "limit_pad": pad},
+                      "robust": bool(robust), "t1": t1, "limit_pad": pad,
+                      "frf": "model" if frf is None else str(frf)
+                      if isinstance(frf, (str, os.PathLike)) else "measured"},
             failure=failure, stopped=stopped, robust=robust_info,
         )  # fmt: skip
 
@@ -339,8 +349,8 @@ def iterate(
         return result(0, d, plain, stop)
 
     # the linear model and its regularised inverse
-    f = frequencies(tk.size, tk[1] - tk[0])
-    G = closed_loop_frf(params, table_command(tk, d, external), f)
+    G = closed_loop_frf(params, table_command(tk, d, external), f) if G_measured is None \
+        else G_measured
     K = frf_inverse(G, f, tk.size, ax, mu=mu, f_pass=f_pass, f_stop=f_stop)
     ref_aim_k = ref_k  # the aim on the knots (the Gauss-Newton residual)
 
