@@ -227,7 +227,9 @@ def test_step_cli_matches_the_python_api(params, off, target, files, capsys):
     out = capsys.readouterr().out
     assert rc == 0 and "error of the response given: peak" in out and " mm, " in out, out
     rep = json.loads((files / "step.json").read_text())
-    res = drive.step(params, target, (tk, d0), log, check_model=False)
+    t_t, p_t = ddts_jax.io.read_pose_table(files / "target.csv")  # the target as the CLI reads it
+    res = drive.step(params, ddts_jax.TableCommand.from_samples(t_t, p_t), (tk, d0), log,
+                     check_model=False)  # fmt: skip
     tn, vn = ddts_jax.io.read_pose_table(files / "next.csv")
     np.testing.assert_allclose(tn, tk, atol=1e-12)
     np.testing.assert_allclose(vn, res.values, rtol=0, atol=1e-12)
