@@ -50,8 +50,8 @@ def _play(rig, tk, values, path):
 
 
 def _loop(params, rig, target, tmp_path, steps=10, frf=None):
-    """play -> record -> step, `steps` times; the peak pose error of each recorded response
-    (m or rad, the larger)."""
+    """play -> record -> step, `steps` times; the peak translation (m) and rotation (rad)
+    errors of each recorded response, (steps + 1, 2)."""
     tk = knot_grid(T1, 0.01)
     d = sample_command(target, tk)  # drive 0: the target itself
     peaks = []
@@ -59,7 +59,8 @@ def _loop(params, rig, target, tmp_path, steps=10, frf=None):
         log = _play(rig, tk, d, tmp_path / f"rig_{k}.csv")
         res = drive.step(params, target, (tk, d), log, frf=frf, check_model=(k == 0))
         assert res.ok, res.message()
-        peaks.append(res.peak_before)
+        e = res.errors_before
+        peaks.append((e["peak_translation_m"], e["peak_rotation_rad"]))
         d = res.values
     return np.array(peaks)
 
@@ -67,13 +68,14 @@ def _loop(params, rig, target, tmp_path, steps=10, frf=None):
 @pytest.mark.slow
 def test_rig_loop_with_the_model_frf(params, off, target, tmp_path):
     """10 rig steps with the model's FRF on the off-model facility: the peak error falls
-    at least 30x.  Measured about 190x (0.91 mm to 4.8 um, level from step 2 on: the floor
-    of the nonlinear response, friction, to a linear update); asserted 60x, a margin of 3
-    below the measurement and twice the issue's target."""
+    at least 30x.  Measured (exp6_rig_workflow.json) 189x in translation (0.91 mm to
+    4.8 um, level from step 2 on) and 106x in rotation (0.20 to 0.0019 mrad); asserted 60x
+    and 40x, margins below the measurement above the issue's 30x."""
     peaks = _loop(params, off, target, tmp_path)
-    assert peaks[0] > 5e-4  # the plain command is off by more than half a millimetre
-    assert peaks[0] / peaks[-1] >= 60.0, peaks
-    assert peaks[-1] == pytest.approx(peaks.min(), rel=0.2)  # it does not diverge again
+    assert peaks[0, 0] > 5e-4  # the plain command is off by more than half a millimetre
+    red = peaks[0] / peaks[-1]
+    assert red[0] >= 60.0 and red[1] >= 40.0, peaks
+    assert np.all(peaks[-1] <= 1.2 * peaks.min(axis=0))  # it does not diverge again
 
 
 def _random_frf(rig, tmp_path, duration):
@@ -94,11 +96,12 @@ def _random_frf(rig, tmp_path, duration):
 @pytest.mark.slow
 def test_rig_loop_with_a_measured_frf(params, off, target, tmp_path):
     """The same loop with the FRF estimated from a 12 s random log of the off facility
-    (2 s Welch segments, coherence above 0.97 over 2-25 Hz).  Measured about 250x (the
-    facility's own FRF, closer than the model's); asserted 60x as above."""
+    (2 s Welch segments, diagonal coherence above 0.97 over 2-25 Hz).  Measured 247x in
+    translation, 126x in rotation; asserted 60x and 40x as above."""
     frf = _random_frf(off, tmp_path, 12.0)
     peaks = _loop(params, off, target, tmp_path, frf=frf)
-    assert peaks[0] / peaks[-1] >= 60.0, peaks
+    red = peaks[0] / peaks[-1]
+    assert red[0] >= 60.0 and red[1] >= 40.0, peaks
 
 
 # --- the measured FRF ------------------------------------------------------------------------

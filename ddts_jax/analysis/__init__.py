@@ -12,8 +12,8 @@ from ._freqresp import frequency_response as frequency_response
 from ._freqresp import linear_bandwidth as linear_bandwidth
 from ._frf_logs import FRFEstimate as FRFEstimate
 from ._frf_logs import frf_from_logs as frf_from_logs
-from ._frf_logs import read_frf as read_frf
 from ._frf_logs import model_frf as model_frf
+from ._frf_logs import read_frf as read_frf
 from ._linearize import LinearModel as LinearModel
 from ._linearize import frozen_states as frozen_states
 from ._linearize import linearize as linearize

@@ -331,7 +331,8 @@ def _run_step(args, axes) -> int:
     target = TableCommand.from_samples(t, poses)
     res = step(params, target, (tk, values), args.response, frf=args.frf, axes=axes,
                settle=args.settle, limits=_limits(args), check_model=not args.no_model_check,
-               names={"drive": f"--drive {args.drive}", "response": f"--response {args.response}"})  # fmt: skip
+               names={"drive": f"--drive {args.drive}",
+                      "response": f"--response {args.response}"})  # fmt: skip
     outputs = []
     if res.ok:
         t1 = float(t[-1])

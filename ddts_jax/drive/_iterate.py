@@ -36,7 +36,6 @@ from ._frf import closed_loop_frf, frequencies, frf_inverse
 from ._gn import directions, lm_coefficients, response_and_jacobian
 from ._gn import windows as windows_gn
 from ._grid import SplineMap, knot_grid, sample_command, table_command
-from ._rig import measured_frf
 from ._limits import (
     DriveLimits,
     check_kinematics,
@@ -53,6 +52,7 @@ from ._result import (
     rms_error as rms_error,
     split_errors,
 )
+from ._rig import measured_frf
 from ._robust import ROBUST_KEYS, ROBUST_REL, batch_solutions, perturbed_facilities
 
 METHODS = ("frf", "gauss-newton")

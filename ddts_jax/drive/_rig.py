@@ -207,7 +207,8 @@ def step(
                    if isinstance(target, TableCommand) else float("nan"))  # fmt: skip
     tf, y = _response_pose(response, t1, rate_target, names["response"])
     if not 0 <= settle < t1:
-        raise InputError(argument="settle", value=settle, what=f"must be in [0, t1) (t1 = {t1:g} s)")
+        raise InputError(argument="settle", value=settle,
+                         what=f"must be in [0, t1) (t1 = {t1:g} s)")
     f = frequencies(tk.size, tk[1] - tk[0])
     external = target.external
     G = measured_frf(frf, f, ax, f_stop) if frf is not None else \
