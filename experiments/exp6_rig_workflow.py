@@ -12,7 +12,7 @@ same code as `ddts ...`):
    --drive drive_k.csv --response rig_k.csv --out drive_k+1.csv [--frf frf.csv]`, repeat
    10 times; once with the model's FRF and once with the measured one.
 
-Writes experiments/out/exp6_rig_workflow.json (the peak error of every recorded response,
+Writes benchmarks/rig_drive_results.json (or --json; the peak error of every recorded response,
 translation mm and rotation mrad apart, per FRF; the reduction factors; the FRF's coherence
 over the drive band; wall times) and experiments/out/exp6_rig_workflow.png (copied to
 docs/images/drive_rig_loop.png).  Run: `python experiments/exp6_rig_workflow.py` (a few
@@ -135,7 +135,7 @@ def figure(results, path: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--json", type=Path, default=OUT / "exp6_rig_workflow.json")
+    ap.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "rig_drive_results.json")
     args = ap.parse_args(argv)
     OUT.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()

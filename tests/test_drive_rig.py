@@ -68,7 +68,7 @@ def _loop(params, rig, target, tmp_path, steps=10, frf=None):
 @pytest.mark.slow
 def test_rig_loop_with_the_model_frf(params, off, target, tmp_path):
     """10 rig steps with the model's FRF on the off-model facility: the peak error falls
-    at least 30x.  Measured (exp6_rig_workflow.json) 189x in translation (0.91 mm to
+    at least 30x.  Measured (benchmarks/rig_drive_results.json) 189x in translation (0.91 mm to
     4.8 um, level from step 2 on) and 106x in rotation (0.20 to 0.0019 mrad); asserted 60x
     and 40x, margins below the measurement above the issue's 30x."""
     peaks = _loop(params, off, target, tmp_path)
@@ -136,6 +136,22 @@ def test_measured_frf_round_trip_and_interpolation(tmp_path):
     assert G[2, 3, 0] == pytest.approx(0.75 * H[9, 3, 0] + 0.25 * H[10, 3, 0])
     assert G[0, 0, 0] == H[0, 0, 0] and G[3, 3, 3] == H[-1, 3, 3]
     assert G[2, 1, 1] == 1.0 and G[2, 1, 0] == 0.0  # not iterated: identity
+
+
+def test_iterate_with_a_measured_frf_is_the_model_update(params, target):
+    """iterate(frf=...) with the model's own FRF tabulated at 0.5 Hz spacing (as a
+    measured one would be) gives the update of the model's FRF, to the interpolation."""
+    from ddts_jax.drive._grid import table_command as tc
+
+    fm = np.arange(0.5, 30.01, 0.5)
+    tk = knot_grid(T1, 0.01)
+    H = drive.closed_loop_frf(params, tc(tk, sample_command(target, tk)), fm)
+    a = drive.iterate(params, target, T1, iterations=2, rate=250.0)
+    b = drive.iterate(params, target, T1, iterations=2, rate=250.0, frf=(fm, H))
+    assert b.settings["frf"] == "measured" and a.settings["frf"] == "model"
+    assert b.peak_after < 0.05 * b.peak_before
+    assert b.peak_after == pytest.approx(a.peak_after, rel=0.2)
+    assert not np.array_equal(a.values, b.values)  # the measured FRF was used
 
 
 def test_frf_not_covering_the_band_is_bad_input(params, target, tmp_path, capsys):
