@@ -12,9 +12,9 @@ same code as `ddts ...`):
    --drive drive_k.csv --response rig_k.csv --out drive_k+1.csv [--frf frf.csv]`, repeat
    10 times; once with the model's FRF and once with the measured one.
 
-Writes benchmarks/rig_drive_results.json (or --json; the peak error of every recorded response,
-translation mm and rotation mrad apart, per FRF; the reduction factors; the FRF's coherence
-over the drive band; wall times) and experiments/out/exp6_rig_workflow.png (copied to
+Writes benchmarks/rig_drive_results.json (or --json; the peak error of every recorded
+response, translation mm and rotation mrad apart, per FRF; the reduction factors; the FRF's
+coherence over the drive band; wall times) and experiments/out/exp6_rig_workflow.png (copied to
 docs/images/drive_rig_loop.png).  Run: `python experiments/exp6_rig_workflow.py` (a few
 minutes on 2 shared CPU cores).
 """

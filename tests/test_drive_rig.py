@@ -68,8 +68,8 @@ def _loop(params, rig, target, tmp_path, steps=10, frf=None):
 @pytest.mark.slow
 def test_rig_loop_with_the_model_frf(params, off, target, tmp_path):
     """10 rig steps with the model's FRF on the off-model facility: the peak error falls
-    at least 30x.  Measured (benchmarks/rig_drive_results.json) 189x in translation (0.91 mm to
-    4.8 um, level from step 2 on) and 106x in rotation (0.20 to 0.0019 mrad); asserted 60x
+    at least 30x.  Measured (benchmarks/rig_drive_results.json) 189x in translation
+    (0.91 mm to 4.8 um, level from step 2 on) and 106x in rotation (0.20 to 0.0019 mrad); asserted 60x
     and 40x, margins below the measurement above the issue's 30x."""
     peaks = _loop(params, off, target, tmp_path)
     assert peaks[0, 0] > 5e-4  # the plain command is off by more than half a millimetre
