@@ -22,6 +22,7 @@ from ._frf_logs import compare_with_model as compare_with_model
 from ._frf_logs import frf_from_logs as frf_from_logs
 from ._frf_logs import frf_rows as frf_rows
 from ._frf_logs import model_frf as model_frf
+from ._frf_logs import read_frf as read_frf
 from ._frf_logs import select_excited as select_excited
 from ._linearize import LinearModel as LinearModel
 from ._linearize import frozen_states as frozen_states

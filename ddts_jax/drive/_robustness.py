@@ -11,7 +11,7 @@ from .._commands import POSE_NAMES, AbstractCommand, TableCommand
 from .._params import Params
 from .._simulate import sample_times, simulate
 from ._grid import sample_command, table_command
-from ._iterate import _axes_indices, peak_error
+from ._iterate import axes_indices, peak_error
 from ._limits import solution_failure
 from ._robust import ROBUST_KEYS, ROBUST_REL, batch_solutions, perturbed_facilities
 
@@ -40,7 +40,7 @@ def robustness(
     `status_drive` per facility, `status_nominal`: "ok" or the failure with its time; a
     failed run's peak error is infinite).
     """
-    ax = _axes_indices(axes)
+    ax = axes_indices(axes)
     tk = np.asarray(drive.knots)
     t1 = float(tk[-1]) if t1 is None else float(t1)
     tf = sample_times(0.0, t1, rate)
