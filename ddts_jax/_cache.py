@@ -17,10 +17,14 @@ Who turns it on:
 
 Where: `platformdirs.user_cache_dir("ddts_jax")/jax` (on Linux `~/.cache/ddts_jax/jax`), or
 the folder named by the environment variable `DDTS_CACHE_DIR`; `DDTS_CACHE_DIR=` (empty)
-turns it off.  Its size is bounded (`DEFAULT_MAX_SIZE_BYTES`, least recently used entries
-evicted by JAX; `DDTS_CACHE_MAX_BYTES` to change it), so entries of older versions of JAX or
-ddts_jax, which are never used again, age out.  Clearing it is deleting the folder
-(`compilation_cache_dir()` says which); it is rebuilt as needed.
+turns it off.  Its size is bounded (`DEFAULT_MAX_SIZE_BYTES`; `DDTS_CACHE_MAX_BYTES` to
+change it): when a process turns the cache on and finds the folder above the bound, it
+removes the least recently used entries (by the files' access times) down to
+`PRUNE_TO_SHARE` of it (`prune`), so entries of older versions of JAX or ddts_jax, which are
+never used again, age out.  (JAX's own bound, `jax_compilation_cache_max_size`, is not
+used: it rescans the whole folder on every write, and every write fails in a folder that has
+entries written without it.)  Clearing it is deleting the folder (`compilation_cache_dir()`
+says which); it is rebuilt as needed.
 
 Solves compiled with equinox's default error mode contain host callbacks (diffrax's checks of
 the sample times are `eqx.error_if` on traced values), which JAX does not write to the
@@ -45,8 +49,10 @@ MAX_BYTES_ENV_VAR = "DDTS_CACHE_MAX_BYTES"
 #: the CLI caches entries of any compile time: the eager operations too (each costs tens of
 #: ms to compile and less to load; `ddts modes` runs ~100 of them)
 CLI_MIN_COMPILE_TIME_S = 0.0
-#: the cache folder's bound (JAX evicts the least recently used entries beyond it)
+#: the cache folder's bound (`prune`)
 DEFAULT_MAX_SIZE_BYTES = 2 * 1024**3
+#: a folder above the bound is pruned to this share of it
+PRUNE_TO_SHARE = 0.8
 
 _lock = threading.Lock()
 
@@ -84,7 +90,8 @@ def enable_compilation_cache(path: str | os.PathLike | None = None, *,
     - `path`: the folder; default `DDTS_CACHE_DIR` or the user cache folder.
     - `min_compile_time_s`: entries compiled faster than this are not written; default
       JAX's own threshold (`jax_persistent_cache_min_compile_time_secs`) is left as it is.
-    - `max_size_bytes`: the folder's bound; default `DDTS_CACHE_MAX_BYTES` or 2 GiB.
+    - `max_size_bytes`: the folder's bound (`prune`, now); default `DDTS_CACHE_MAX_BYTES`
+      or 2 GiB.
 
     A folder already configured for JAX is kept, and so are its thresholds.  These are
     JAX's process-wide settings: they apply to every later compilation of this process.
@@ -102,10 +109,39 @@ def enable_compilation_cache(path: str | os.PathLike | None = None, *,
         except OSError:
             return None
         size = default_max_size() if max_size_bytes is None else int(max_size_bytes)
+        prune(folder, size)
         jax.config.update("jax_compilation_cache_dir", str(folder))
-        jax.config.update("jax_compilation_cache_max_size", size)
         if min_compile_time_s is not None:
             jax.config.update("jax_persistent_cache_min_compile_time_secs",
                               float(min_compile_time_s))  # fmt: skip
             jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
         return str(folder)
+
+
+def prune(folder: str | os.PathLike, max_size_bytes: int) -> list[Path]:
+    """When the files in `folder` add up to more than `max_size_bytes`, remove the least
+    recently used (oldest access time) until they are at most `PRUNE_TO_SHARE` of it;
+    returns the files removed.  A file another process removes meanwhile is skipped; one
+    it is reading stays readable to it (POSIX)."""
+    entries = []
+    for path in Path(folder).iterdir():
+        try:
+            st = path.stat()
+        except OSError:
+            continue
+        if path.is_file():
+            entries.append((max(st.st_atime, st.st_mtime), st.st_size, path))
+    total = sum(size for _, size, _ in entries)
+    if total <= max_size_bytes:
+        return []
+    removed = []
+    for _, size, path in sorted(entries):
+        if total <= PRUNE_TO_SHARE * max_size_bytes:
+            break
+        try:
+            path.unlink()
+        except OSError:
+            continue
+        total -= size
+        removed.append(path)
+    return removed

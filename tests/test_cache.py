@@ -179,3 +179,20 @@ def test_sweep_exports_of_other_versions_are_pruned(tmp_path):
     removed = _export.prune(tmp_path, keep=3)
     assert sorted(removed) == sorted([stale, mine[0], mine[1]])
     assert sorted(tmp_path.iterdir()) == sorted([*mine[2:], other])
+
+
+def test_a_folder_above_its_bound_is_pruned_least_recently_used_first(tmp_path):
+    from ddts_jax._cache import PRUNE_TO_SHARE, prune
+
+    files = []
+    for k in range(10):  # 10 entries of 100 bytes, k = 0 the least recently used
+        path = tmp_path / f"jit_f{k}-cache"
+        path.write_bytes(b"x" * 100)
+        os.utime(path, (1_000_000 + k, 1_000_000 + k))
+        files.append(path)
+    assert prune(tmp_path, 1000) == []  # at the bound: nothing removed
+    removed = prune(tmp_path, 900)
+    kept = sorted(p.name for p in tmp_path.iterdir())
+    assert sum(p.stat().st_size for p in tmp_path.iterdir()) <= PRUNE_TO_SHARE * 900
+    assert sorted(removed) == files[: len(removed)]  # the oldest ones
+    assert kept == sorted(p.name for p in files[len(removed):])

@@ -93,7 +93,7 @@ def test_sweep_plot_is_readable(tmp_path):
 
 def test_sweep_summary_has_units():
     table = _sweep_table()
-    spec = types.SimpleNamespace(keys=KEYS)
+    spec = types.SimpleNamespace(keys=KEYS, accuracy=None)
     text = summary(table, spec)
     lines = text.splitlines()
     assert lines[0] == "64 samples, 62 ok, 2 failed"

@@ -117,10 +117,11 @@ def add_rig_arguments(p: argparse.ArgumentParser) -> None:
                    help="one rig-loop update from --drive and --response (default: iterate "
                         "on the model)")  # fmt: skip
     p.add_argument("--drive", metavar="FILE.csv", type=Path, default=None,
-                   help="with --step: the drive just played (CSV as ddts drive writes it)")
+                   help="with --step: the drive just played (CSV as ddts drive writes it); "
+                        "default: none (needed with --step)")
     p.add_argument("--response", metavar="LOG", type=Path, default=None,
                    help="with --step: the response the rig recorded (a log, formats of ddts "
-                        "identify)")  # fmt: skip
+                        "identify); default: none (needed with --step)")  # fmt: skip
     p.add_argument("--no-model-check", action="store_true",
                    help="with --step: skip the simulation of the next drive on the model for "
                         "the response limits (default: check)")  # fmt: skip
