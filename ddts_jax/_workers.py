@@ -26,7 +26,11 @@ a process it is a guest in (a Python program that imports it).  Its *own* proces
     jaxlib 0.10.1, reverse-mode derivatives through an adaptive solve come out wrong under
     it (forward mode and fixed steps are right; the recomputing backward pass of
     `RecursiveCheckpointAdjoint` is needed to see it): `benchmarks/xla_loop_gradient/`.
-    So no verb that takes reverse-mode derivatives sets it.
+    So only what takes no reverse-mode derivative through a solve sets it: `ddts simulate`,
+    `ddts sweep` and its workers (`SWEEP_WORKER_XLA_FLAGS`; gradients by forward mode),
+    `ddts freqresp` and `ddts identify` with Levenberg-Marquardt (forward-mode Jacobians;
+    not with `--optimizer adam`).  `tests/test_xla_settings.py` checks that the forward-mode
+    Jacobians of identification and of a sweep agree with and without it.
 - `EQX_ON_ERROR=nan`: diffrax checks its sample times with `eqx.error_if` on traced values;
   in equinox's default mode those are host callbacks, which JAX keeps out of the persistent
   compilation cache (`_cache.py`) and `jax.export` cannot serialize.  The project's sample
@@ -44,6 +48,7 @@ from pathlib import Path
 
 __all__ = [
     "SINGLE_KERNEL_LOOPS",
+    "SWEEP_WORKER_XLA_FLAGS",
     "WORKER_XLA_FLAGS",
     "available_cores",
     "claim_core",
@@ -59,6 +64,11 @@ WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false"
 SINGLE_KERNEL_LOOPS = (
     "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"
 )
+
+
+#: a sweep worker's flags: one XLA thread, and single-kernel loops (its solves are forward;
+#: its per-sample gradients forward mode, which the setting computes right)
+SWEEP_WORKER_XLA_FLAGS = f"{WORKER_XLA_FLAGS} {SINGLE_KERNEL_LOOPS}"
 
 
 def xla_flags_first(flags: str, existing: str | None) -> str:

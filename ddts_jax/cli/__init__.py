@@ -85,7 +85,7 @@ def build_parser() -> Parser:
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         spec.add_arguments(p)
-        p.set_defaults(_run=spec.run, _single_kernel_loops=spec.single_kernel_loops)
+        p.set_defaults(_run=spec.run, _spec=spec)
     return parser
 
 
@@ -116,7 +116,7 @@ def main(argv: Sequence[str] | None = None, *, own_process: bool = False) -> int
         parser = build_parser()
         args = parser.parse_args(argv)
         if own_process and "jax" not in sys.modules:
-            own_process_settings(args._single_kernel_loops)
+            own_process_settings(args._spec.loops_for(args))
         return args._run(args)  # (a verb turns on float64 when it starts the library)
     except SystemExit as exit_:  # --help, --version
         return exit_.code if isinstance(exit_.code, int) else EXIT_OK

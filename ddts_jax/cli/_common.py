@@ -35,9 +35,11 @@ class Parser(argparse.ArgumentParser):
 
 class Subcommand(NamedTuple):
     """One verb: `add_arguments(parser)` declares its options (no heavy imports there),
-    `run(args) -> exit status` does the work.  `single_kernel_loops`: the verb only
-    simulates forward (no derivatives), so its solver loops may be compiled as one XLA
-    kernel (`_workers.py`)."""
+    `run(args) -> exit status` does the work.  `single_kernel_loops`: the verb takes no
+    reverse-mode derivative through a solve (forward simulation, forward-mode Jacobians), so
+    its solver loops may be compiled as one XLA kernel (`_workers.py`); a function of the
+    parsed arguments where that depends on an option (`ddts identify --optimizer adam`
+    differentiates in reverse mode)."""
 
     name: str
     help: str
@@ -45,7 +47,12 @@ class Subcommand(NamedTuple):
     epilog: str
     add_arguments: Callable[[argparse.ArgumentParser], None]
     run: Callable[[argparse.Namespace], int]
-    single_kernel_loops: bool = False
+    single_kernel_loops: bool | Callable[[argparse.Namespace], bool] = False
+
+    def loops_for(self, args: argparse.Namespace) -> bool:
+        """Whether this run of the verb gets single-kernel loops."""
+        f = self.single_kernel_loops
+        return bool(f(args) if callable(f) else f)
 
 
 def fail(message: str) -> None:

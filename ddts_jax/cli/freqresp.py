@@ -180,6 +180,7 @@ SUBCOMMAND = Subcommand(
     epilog=EPILOG,
     add_arguments=add_arguments,
     run=run,
+    single_kernel_loops=True,  # forward dwells; the linear model has no solver loop
 )
 
 

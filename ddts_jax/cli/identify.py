@@ -232,4 +232,7 @@ SUBCOMMAND = Subcommand(
     epilog=_EPILOG,
     add_arguments=_add_arguments,
     run=_run,
+    # Levenberg-Marquardt's Jacobians are forward mode; Adam's gradient is reverse mode,
+    # which single-kernel loops get wrong with jaxlib 0.10.1 (`_workers.py`)
+    single_kernel_loops=lambda args: args.optimizer == "lm",
 )

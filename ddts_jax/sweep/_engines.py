@@ -17,7 +17,13 @@ from collections.abc import Iterator, Sequence
 from typing import Any
 
 from .._cache import compilation_cache_dir
-from .._workers import WORKER_XLA_FLAGS, available_cores, init_worker, own_process_environment
+from .._workers import (
+    SINGLE_KERNEL_LOOPS,
+    SWEEP_WORKER_XLA_FLAGS,
+    available_cores,
+    init_worker,
+    own_process_environment,
+)
 from ._chunk import run_chunk_task, runner_for
 from ._spec import SweepError
 
@@ -29,8 +35,10 @@ def dask_worker_env(workers: int) -> dict[str, str]:
     """The environment of a `LocalCluster`'s worker processes (ddts_jax's own:
     `_workers.own_process_environment`): the project's flags ahead of the user's
     `XLA_FLAGS`, one XLA thread per process when several share the cores
-    (`WORKER_XLA_FLAGS`); this process's environment is not changed."""
-    return own_process_environment(WORKER_XLA_FLAGS if workers > 1 else "")
+    (`WORKER_XLA_FLAGS`), single-kernel loops (`SWEEP_WORKER_XLA_FLAGS`); this process's
+    environment is not changed."""
+    return own_process_environment(SWEEP_WORKER_XLA_FLAGS if workers > 1
+                                   else SINGLE_KERNEL_LOOPS)  # fmt: skip
 
 
 def _cache_dir() -> str | None:
@@ -80,7 +88,7 @@ class ProcessPool:
             max_workers=self.workers,
             mp_context=ctx,
             initializer=init_worker,
-            initargs=(WORKER_XLA_FLAGS, ctx.Value("i", 0) if pin else None,
+            initargs=(SWEEP_WORKER_XLA_FLAGS, ctx.Value("i", 0) if pin else None,
                       tuple(cores) if pin else (), self.cache_dir,
                       ("ddts_jax.sweep._chunk", "warm_up", (self.key, self.spec_bytes))),
         )  # fmt: skip
