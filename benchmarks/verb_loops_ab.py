@@ -25,7 +25,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from latency import DDTS, make_identify_inputs  # noqa: E402
+from latency import make_identify_inputs  # noqa: E402
 
 RUN = ("import sys; from ddts_jax.cli import main, own_process_settings; "
        "own_process_settings({loops}); sys.exit(main(sys.argv[1:]))")  # fmt: skip
@@ -60,7 +60,7 @@ def main() -> None:
     ap.add_argument("--only", default="identify,sweep")
     ap.add_argument("--out", type=Path, default=HERE / "verb_loops_ab.json")
     a = ap.parse_args()
-    out = {"started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    out = {"started": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
            "loadavg_before": os.getloadavg(), "rounds": a.rounds, "verbs": {}}  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -75,8 +75,8 @@ def main() -> None:
             for _ in range(a.rounds):
                 for loops in (True, False):
                     walls["on" if loops else "off"].append(run(argv, loops, work, env))
-                    print(verb, "on" if loops else "off", f"{walls['on' if loops else 'off'][-1]:.2f} s",
-                          flush=True)  # fmt: skip
+                    key = "on" if loops else "off"
+                    print(verb, key, f"{walls[key][-1]:.2f} s", flush=True)
             med = {k: statistics.median(v) for k, v in walls.items()}
             out["verbs"][verb] = {"argv": argv, "wall_s": walls, "median_s": med,
                                   "off_over_on": med["off"] / med["on"]}  # fmt: skip

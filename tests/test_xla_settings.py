@@ -99,7 +99,8 @@ def test_sweep_workers_get_single_kernel_loops():
 _JACOBIANS = """
 import json, jax, numpy as np, ddts_jax as d, os
 from ddts_jax.identify import load_log
-from ddts_jax.identify._loss import build_problem, initial_values, residuals_jacobian_status, to_theta
+from ddts_jax.identify._loss import (build_problem, initial_values,
+                                     residuals_jacobian_status, to_theta)
 from ddts_jax.io import save_results
 p, c = d.load_params(), d.load_command()
 sol = d.simulate(p, c, 0.15, rate=200.0)
@@ -109,9 +110,11 @@ p0 = p
 for k, f in zip(keys, (1.2, 0.8, 1.1)):
     p0 = d.set_value(p0, k, float(d.get_value(p0, k)) * f)
 problem, _ = build_problem([load_log("LOG")], p0, keys, channels=("l_p", "dp"))
-r, J, status, _ = jax.jit(residuals_jacobian_status)(to_theta(problem, initial_values(problem)), problem)
+theta = to_theta(problem, initial_values(problem))
+r, J, status, _ = jax.jit(residuals_jacobian_status)(theta, problem)
 print(json.dumps({"r": np.asarray(r).tolist(), "J": np.asarray(J).tolist(),
-                  "status": np.asarray(status).tolist(), "flags": os.environ.get("XLA_FLAGS", "")}))
+                  "status": np.asarray(status).tolist(),
+                  "flags": os.environ.get("XLA_FLAGS", "")}))
 """
 
 
