@@ -74,8 +74,8 @@ def main() -> None:
             walls: dict[str, list[float]] = {"on": [], "off": []}
             for _ in range(a.rounds):
                 for loops in (True, False):
-                    walls["on" if loops else "off"].append(run(argv, loops, work, env))
                     key = "on" if loops else "off"
+                    walls[key].append(run(argv, loops, work, env))
                     print(verb, key, f"{walls[key][-1]:.2f} s", flush=True)
             med = {k: statistics.median(v) for k, v in walls.items()}
             out["verbs"][verb] = {"argv": argv, "wall_s": walls, "median_s": med,
