@@ -71,8 +71,10 @@ results (--out FILE.parquet), one row per sample:
   six legs, t >= --settle), max_pose_error_<x_I..phi> (t >= --settle), max_abs_dp,
   min_stroke_margin, max_bending, n_steps, t_end, status ('ok' or the failure), with
   --accuracy solver (fixed / adaptive / none) and error_estimate (m), and with
-  --gradients d_rms_leg_error/d_<key> (forward-mode autodiff).  Metrics are sampled at
-  --rate and are NaN for failed samples.
+  --gradients d_rms_leg_error/d_<key> (forward-mode autodiff), with --margins
+  min_gain_margin, min_phase_margin (smallest over the six valve loops, both loop kinds;
+  factor, deg) and the same per loop: _alone, _others_closed (docs/sweep.md).  Metrics
+  are sampled at --rate and are NaN for failed samples.
   Chunks are written to <out>.parts/ as they finish: rerunning an interrupted sweep with the
   same command resumes it and ends with the same file as an uninterrupted run.  A
   different sweep against an existing output is refused.
@@ -81,6 +83,7 @@ time histories (--histories FILE.h5 --history-rate HZ): dataset 'histories' (sam
   x channel), 't', 'sample', attribute 'channels'.  --rate must be a multiple of HZ.
 
 exit status: 0 success (failed samples are data, reported in their rows), 2 bad input
+  ('control' missing for --margins)
 """
 
 
@@ -132,6 +135,12 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="adaptive solver step budget per sample (default 1500 t1 + 500)")
     p.add_argument("--gradients", action="store_true",
                    help="add d(rms_leg_error)/d(key) per sample (forward-mode autodiff)")
+    p.add_argument("--margins", action="store_true",
+                   help="add the loop-margin metrics min_gain_margin, min_phase_margin (and "
+                        "per loop: _alone, _others_closed): the smallest over the six valve "
+                        "loops at each sample's equilibrium, as ddts modes --margins; host "
+                        "side, one linearisation per sample; needs the optional package "
+                        "'control' (default: off)")
     p.add_argument("--out", metavar="FILE.parquet", type=Path, required=True,
                    help="results, one row per sample (required; see below); an interrupted "
                         "sweep rerun with the same command resumes into it")
@@ -185,6 +194,12 @@ def _run(args: argparse.Namespace) -> int:
         raise BadInput("--scheduler needs --engine dask")
     if args.accuracy is not None:
         _check_accuracy(args)
+    if args.margins:
+        try:
+            import control  # noqa: F401
+        except ImportError:
+            raise BadInput("--margins needs the optional package 'control' (python-control): "
+                           "pip install 'ddts-jax[control]'") from None
     vary: dict[str, str] = {}
     for key, dist in args.vary:
         if key in vary:
@@ -201,7 +216,7 @@ def _run(args: argparse.Namespace) -> int:
         rate=args.rate, chunk=args.chunk, shared_step=args.shared_step, max_steps=args.max_steps,
         rtol=args.rtol, gradients=args.gradients, history_rate=args.history_rate,
         history_channels=tuple(c.strip() for c in args.history_channels.split(",") if c.strip()),
-        accuracy=args.accuracy,
+        accuracy=args.accuracy, margins=args.margins,
     )  # fmt: skip
     solver = (f"fixed Tsit5 steps of {spec.fixed_step * 1e3:g} ms (accuracy {spec.accuracy:g} m)"
               if spec.accuracy is not None else f"adaptive Tsit5, rtol {spec.rtol:g}")

@@ -37,6 +37,7 @@ from .._segments import sample_times
 from .._simulate import simulate
 from .._status import Status
 from ._export import maybe_exported
+from ._margin_metrics import chunk_margins, margin_columns
 from ._spec import BUILTIN_METRICS, FIXED_METHOD, SweepSpec
 
 #: the fixed-step error estimate a sweep row carries (`error_estimate`, m): the largest
@@ -243,7 +244,7 @@ class ChunkRunner:
 
     def __init__(self, spec: SweepSpec):
         self.spec = spec
-        self.metric_names = BUILTIN_METRICS + tuple(spec.metrics)
+        self.metric_names = BUILTIN_METRICS + tuple(spec.metrics) + margin_columns(spec)
         self.grad_names = spec.gradient_names()
         self._fn = _chunk_function(spec)
         self._params = jax.tree.map(jnp.asarray, spec.params)
@@ -303,6 +304,9 @@ class ChunkRunner:
             if "solver" in out:  # (the accuracy mode)
                 out["error_estimate"][i] = np.nan
                 out["solver"][i] = "none"
+        if spec.margins:  # host side, after the solve: NaN where the code is not ok
+            extra = chunk_margins(spec, spec.params, spec.command, values, codes)
+            out["metrics"] = np.concatenate([out["metrics"], extra], axis=1)
         out["status_text"] = [status_text(int(c), invalid.get(i, "")) for i, c in
                               enumerate(codes)]  # fmt: skip
         out["values"] = values

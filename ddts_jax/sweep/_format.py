@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from .._commands import POSE_NAMES
 from .._units import param_unit
+from ._margin_metrics import MARGIN_DISPLAY, MARGIN_SI_UNITS
 
 _LENGTH = ("mm", 1e3)
 _ANGLE = ("mrad", 1e3)
@@ -20,6 +21,7 @@ METRIC_DISPLAY: dict[str, tuple[str, float]] = {
     "n_steps": ("-", 1.0),
     "t_end": ("s", 1.0),
     "error_estimate": ("um", 1e6),
+    **MARGIN_DISPLAY,
 }  # fmt: skip
 
 #: SI units of the metrics as stored
@@ -27,7 +29,7 @@ METRIC_SI_UNITS: dict[str, str] = {
     "max_leg_error": "m", "rms_leg_error": "m",
     **{f"max_pose_error_{n}": ("m" if n in ("x_I", "y_I", "z_I") else "rad") for n in POSE_NAMES},
     "max_abs_dp": "Pa", "min_stroke_margin": "m", "max_bending": "m", "n_steps": "-",
-    "t_end": "s", "error_estimate": "m",
+    "t_end": "s", "error_estimate": "m", **MARGIN_SI_UNITS,
 }  # fmt: skip
 
 #: the metrics the sweep figure shows by default (the ones a tolerance study reads first)

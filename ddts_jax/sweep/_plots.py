@@ -13,7 +13,8 @@ def plot_sweep(table, keys, *, metrics=None, title: str | None = None):
     **Arguments:**
     - `table`: the sweep's rows (`run_sweep`); `keys`: the varied keys.
     - `metrics`: the metric columns to show; default `_format.PLOT_METRICS` (max and RMS leg
-      error, max |dp|, min stroke margin) plus the user metrics present in the table.
+      error, max |dp|, min stroke margin) plus the user metrics present in the table and,
+      with margins, `min_gain_margin` and `min_phase_margin` (not the per-loop columns).
     """
     from matplotlib.figure import Figure  # no pyplot: rendered by ddts_jax.plots (Agg)
 
@@ -21,9 +22,11 @@ def plot_sweep(table, keys, *, metrics=None, title: str | None = None):
     from ._format import PLOT_METRICS, metric_display
 
     if metrics is None:
+        from ._margin_metrics import MARGIN_METRICS
         from ._spec import BUILTIN_METRICS
 
-        skip = {"sample", "status", "t_end", "n_steps", *keys, *BUILTIN_METRICS}
+        skip = {"sample", "status", "t_end", "n_steps", *keys, *BUILTIN_METRICS,
+                *MARGIN_METRICS[2:]}  # fmt: skip
         user = [c for c in table.column_names if c not in skip and not c.startswith("d_")]
         metrics = [m for m in PLOT_METRICS if m in table.column_names] + user
     metrics = list(metrics)

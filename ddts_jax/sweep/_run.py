@@ -14,6 +14,7 @@ import pyarrow as pa
 
 from ._chunk import BUILTIN_METRICS
 from ._engines import make_engine
+from ._margin_metrics import margin_columns
 from ._spec import SweepError, SweepSpec
 from ._store import PartStore, table_from_chunk
 
@@ -52,14 +53,14 @@ def run_sweep(
       chunk is stored.
 
     **Returns:** columns `sample`, one per varied key, the metrics (`BUILTIN_METRICS`, then
-    the user metrics), `n_steps`, `t_end`, `status` and the gradient columns.
+    the user metrics, then with `spec.margins` the margin metrics), `n_steps`, `t_end`, `status` and the gradient columns.
     """
     if histories is not None and spec.history_rate is None:
         raise SweepError(argument="histories", what="needs a history rate (--history-rate)")
     if spec.history_rate is not None and (histories is None or out is None):
         raise SweepError("time histories (--history-rate) are written to a file: they need "
                          "--histories FILE.h5 and --out")  # fmt: skip
-    names = BUILTIN_METRICS + tuple(spec.metrics)
+    names = BUILTIN_METRICS + tuple(spec.metrics) + margin_columns(spec)
     spec = _portable(spec)
     try:
         spec_bytes = pickle.dumps(spec)

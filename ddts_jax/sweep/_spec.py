@@ -174,6 +174,9 @@ class SweepSpec:
       other facilities or commands).  The metrics and histories are taken at the same
       times as in the adaptive mode (the solver's dense output).  Not with `shared_step`,
       `rtol`, `max_steps` (they do not apply) or user `metrics` (docs/sweep.md).
+    - `margins`: add the loop-margin metrics (`_margin_metrics.MARGIN_METRICS`: smallest gain
+      and phase margins of the six valve loops at the sample's equilibrium, host side after
+      each chunk's solve; needs the optional package `control`).
     """
 
     params: Params
@@ -195,6 +198,7 @@ class SweepSpec:
     history_rate: float | None = None
     history_channels: tuple[str, ...] = ("pose", "l_p", "dp")
     accuracy: float | None = None
+    margins: bool = False
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -256,7 +260,15 @@ class SweepSpec:
                       and 0 < self.rtol < 1):  # fmt: skip
                 raise SweepError(argument="rtol", value=self.rtol,
                                  what="must be a number between 0 and 1")
-        clash = set(self.metrics) & set(BUILTIN_METRICS + ("n_steps", "status", "t_end"))
+        set_("margins", bool(self.margins))
+        if self.margins:
+            from ._margin_metrics import check_available
+
+            check_available()  # python-control: a one-line error before any work
+        from ._margin_metrics import MARGIN_METRICS
+
+        clash = set(self.metrics) & set(BUILTIN_METRICS + MARGIN_METRICS
+                                        + ("n_steps", "status", "t_end"))  # fmt: skip
         if clash:
             raise SweepError(f"user metric names clash with built-in columns: {sorted(clash)}")
         set_("gradient_metrics", tuple(self.gradient_metrics))
@@ -419,6 +431,8 @@ class SweepSpec:
                 del out[key]
             out.update(accuracy=self.accuracy, method=FIXED_METHOD, step=self.fixed_step,
                        fallback=f"adaptive, rtol {DEFAULT_RTOL:g}")  # fmt: skip
+        if self.margins:  # (definitions without margins keep their keys and hashes)
+            out["margins"] = True
         return out
 
     def definition_hash(self) -> str:
