@@ -8,6 +8,7 @@
 import importlib as _importlib
 
 from ._chunk import ChunkRunner as ChunkRunner
+from ._margin_metrics import MARGIN_METRICS as MARGIN_METRICS
 from ._store import PartStore as PartStore
 from ._run import run_sweep as run_sweep, summary as summary
 from ._spec import (

@@ -53,7 +53,8 @@ def run_sweep(
       chunk is stored.
 
     **Returns:** columns `sample`, one per varied key, the metrics (`BUILTIN_METRICS`, then
-    the user metrics, then with `spec.margins` the margin metrics), `n_steps`, `t_end`, `status` and the gradient columns.
+    the user metrics, then with `spec.margins` the margin metrics), `n_steps`, `t_end`,
+    `status` and the gradient columns.
     """
     if histories is not None and spec.history_rate is None:
         raise SweepError(argument="histories", what="needs a history rate (--history-rate)")
