@@ -121,10 +121,11 @@ def test_user_metric_named_like_a_margin_is_refused(params, command):
 
 
 def test_cli_sweep_margins(tmp_path, capsys, monkeypatch):
-    out = tmp_path / "m.parquet"
+    out, png = tmp_path / "m.parquet", tmp_path / "m.png"
     argv = ["sweep", "--t1", str(T1), "--settle", "0", "--rate", str(RATE), "--chunk",
             str(CHUNK), "--no-progress", "--vary", "servo.K_g=grid:0.04,0.06", "--out", str(out)]
-    assert main(argv + ["--margins"]) == 0
+    assert main(argv + ["--margins", "--plot", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     text = capsys.readouterr().out
     assert "2 samples, 2 ok, 0 failed" in text and "min_gain_margin_alone" in text
     table = pq.read_table(out)
