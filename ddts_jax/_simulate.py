@@ -12,7 +12,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from . import _segments
+from . import _export, _segments
 from ._commands import AbstractCommand
 from ._equilibrium import NO_EQUILIBRIUM, equilibrium
 from ._errors import SimulationError
@@ -189,6 +189,11 @@ def _simulate_whole(params, command, y0, t0, rel, t1, options, numbers):
 _start_jit = eqx.filter_jit(lambda params, command, y0, t0: (lambda y, s: (to_scaled(y), s))(
     *_start(params, command, y0, t0)))  # fmt: skip
 _segment_jit = eqx.filter_jit(_segment)
+# the programs a `simulate` outside a trace runs, kept on disk while the compilation cache
+# is on (`_export.on_disk`: a later process loads them instead of tracing the model)
+_whole_program = _export.on_disk(_simulate_whole, "_simulate_whole")
+_start_program = _export.on_disk(_start_jit, "_start_jit")
+_segment_program = _export.on_disk(_segment_jit, "_segment")
 
 
 def _host(x) -> Array:
@@ -206,7 +211,7 @@ def _simulate_segments(params, command, y0, ts, rate, options) -> Solution:
     """`simulate` with a progress bar: the solve in segments, the bar updated between them."""
     t0, t1 = float(ts[0]), float(ts[-1])
     structure, numbers = options.split_numbers()
-    yh, status0 = _start_jit(params, command, y0, _f64(t0))
+    yh, status0 = _start_program(params, command, y0, _f64(t0))
     pieces, stats = [], {k: 0 for k in STATS_KEYS}
     status, t_end = int(status0), t0
     bar = _segments.Bar(t0, t1, "ddts simulate")
@@ -216,7 +221,7 @@ def _simulate_segments(params, command, y0, ts, rate, options) -> Solution:
         for k, (a, b) in enumerate(_segments.plan(ts, segments)):
             rel = _segments.relative_grid(ts, a, b, rate, size)
             frozen = status != Status.OK
-            seg = jax.device_get(_segment_jit(params, command, yh, _host(frozen),
+            seg = jax.device_get(_segment_program(params, command, yh, _host(frozen),
                                              _f64(ts[a]), _f64(rel), structure, numbers))
             seg = _trim_segment(seg, b - a + 1)
             pieces.append(_drop_first(seg, k))
@@ -366,8 +371,8 @@ def _whole(params, command, y0, ts, rate, options, traced) -> Solution:
     size = len(ts) if traced else _segments.bucket(len(ts))
     rel = _segments.relative_grid(ts, 0, len(ts) - 1, rate, size)
     structure, numbers = options.replace(progress=False).split_numbers()
-    sol = _simulate_whole(params, command, y0, _f64(ts[0]), _f64(rel), _f64(ts[-1]),
-                          structure, numbers)  # fmt: skip
+    sol = _whole_program(params, command, y0, _f64(ts[0]), _f64(rel), _f64(ts[-1]),
+                         structure, numbers)  # fmt: skip
     return trim(sol, ts)
 
 
