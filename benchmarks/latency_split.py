@@ -1,8 +1,15 @@
 """Where a `ddts simulate` spends its time (issue 20): import, trace, lower, compile or load
-from the cache, and the rest (running, I/O, Python), cold (empty cache) and warm, each in a
-fresh process set up as the `ddts` command sets itself up, with JAX's monitoring events.
+from the cache, and the rest (running, I/O, Python), each in a fresh process set up as the
+`ddts` command sets itself up, with JAX's monitoring events: cold (empty cache: the
+programs are traced, exported to disk, `ddts_jax/_export.py`, and compiled), warm (the
+same command again: the exported programs are read, not traced), and warm after a small
+change (`--t1 CHANGED`: the same programs).  The floor (`python -c "import jax;
+jax.numpy.zeros(1).block_until_ready()"`, the fastest of 3) is timed in the same run, and so are the
+imports the warm path pays (`python -X importtime`, cumulative per top-level package).
+`model_traces` counts calls of the model's vector field and equilibrium while JAX traces
+(0: no program of the model was traced); `traced` names the programs JAX traced.
 
-    python benchmarks/latency_split.py [--t1 0.1] [--repeats 2] [--out FILE]
+    python benchmarks/latency_split.py [--t1 0.1] [--changed 0.2] [--repeats 2] [--out FILE]
 
 Writes benchmarks/latency_split.json (default) and prints one line per run.
 """
@@ -27,8 +34,17 @@ own_process_settings(True)  # as the `ddts simulate` process, before JAX is impo
 t0 = time.perf_counter()
 import jax, jax.monitoring as mon  # the imports a run pays (the library's come below)
 import diffrax, equinox, optimistix  # noqa: F401
-import ddts_jax._simulate, ddts_jax.io  # noqa: F401
+import ddts_jax._simulate as S, ddts_jax.io  # noqa: F401
 t_import = time.perf_counter() - t0
+model = {"traces": 0}
+def counting(fn):
+    def wrapped(*args, **kwargs):
+        model["traces"] += 1
+        return fn(*args, **kwargs)
+    return wrapped
+S.scaled_field = counting(S.scaled_field)
+S.equilibrium = counting(S.equilibrium)
+traced = []
 EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
           "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
           "/jax/core/compile/backend_compile_duration": "compile_or_load_s",
@@ -36,6 +52,8 @@ EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
 split = {v: 0.0 for v in EVENTS.values()}
 counts = {v: 0 for v in EVENTS.values()}
 def listener(event, duration, **kw):
+    if event == "/jax/core/compile/jaxpr_trace_duration":
+        traced.append(kw.get("fun_name"))
     if event in EVENTS:
         split[EVENTS[event]] += duration
         counts[EVENTS[event]] += 1
@@ -45,7 +63,8 @@ code = main(sys.argv[1:])
 t_main = time.perf_counter() - t1
 out = {"rc": code, "total_s": time.perf_counter() - t_start, "import_s": t_import,
        "cli_import_s": t0 - t_start, "main_s": t_main, **split,
-       "counts": counts}
+       "counts": counts, "model_traces": model["traces"],
+       "traced": sorted(set(traced) - {"convert_element_type", "stage", "_fn"})}
 out["rest_s"] = t_main - split["trace_s"] - split["lower_s"] - split["compile_or_load_s"]
 print("SPLIT " + json.dumps(out))
 """
@@ -60,9 +79,31 @@ def run(argv, env, cwd) -> dict:
     return {"wall_s": wall, **json.loads(line[6:])}
 
 
+def import_times(env, cwd) -> dict:
+    """`python -X importtime` of what a warm `ddts simulate` imports: cumulative seconds of
+    each top-level package (the first line that imports it)."""
+    code = "import jax, diffrax, equinox, optimistix, lineax, ddts_jax._simulate, ddts_jax.io"
+    p = subprocess.run([sys.executable, "-X", "importtime", "-c", code], env=env, cwd=cwd,
+                       capture_output=True, text=True, check=True)  # fmt: skip
+    out: dict[str, float] = {}
+    for line in p.stderr.splitlines():
+        if not line.startswith("import time:") or "|" not in line:
+            continue
+        _, cumulative, name = (x.strip() for x in line[len("import time:"):].split("|"))
+        if not cumulative.isdigit():
+            continue
+        top = name.strip().split(".")[0]
+        if "." not in name.strip():
+            out[top] = max(out.get(top, 0.0), int(cumulative) / 1e6)
+    keep = ("jax", "jaxlib", "numpy", "scipy", "equinox", "diffrax", "optimistix", "lineax",
+            "jaxtyping", "ddts_jax")
+    return {k: round(out[k], 4) for k in keep if k in out}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--t1", type=float, default=0.1)
+    ap.add_argument("--changed", type=float, default=0.2)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "latency_split.json")
     a = ap.parse_args()
@@ -72,13 +113,21 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as work:
         env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "EQX_ON_ERROR")}
         env.update(DDTS_CACHE_DIR=str(Path(work) / "cache"), PYTHONPATH=str(ROOT))
-        t = time.perf_counter()
-        subprocess.run([sys.executable, "-c", "import jax; jax.numpy.zeros(1).block_until_ready()"],
-                       env=env, check=True)  # fmt: skip
-        res["floor_s"] = time.perf_counter() - t
-        for k in range(1 + a.repeats):
-            r = run(argv, env, work)
-            r["cache"] = "cold" if k == 0 else "warm"
+        floors = []
+        for _ in range(3):
+            t = time.perf_counter()
+            subprocess.run([sys.executable, "-c",
+                            "import jax; jax.numpy.zeros(1).block_until_ready()"],
+                           env=env, check=True)  # fmt: skip
+            floors.append(time.perf_counter() - t)
+        res["floor_s"], res["floor_runs_s"] = min(floors), floors
+        res["import_times_s"] = import_times(env, work)
+        changed = ["simulate", "--t1", f"{a.changed:g}", "--out", "b.csv"]
+        plan = [(argv, "cold")] + [(argv, "warm")] * a.repeats + [(changed, "warm, changed")]
+        for args, cache in plan:
+            r = run(args, env, work)
+            r["cache"], r["argv"] = cache, ["ddts", *args]
+            r["ratio_to_floor"] = r["wall_s"] / res["floor_s"]
             res["runs"].append(r)
             print(json.dumps({x: (round(v, 3) if isinstance(v, float) else v)
                               for x, v in r.items()}))  # fmt: skip
