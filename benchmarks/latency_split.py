@@ -80,8 +80,10 @@ def run(argv, env, cwd) -> dict:
 
 
 def import_times(env, cwd) -> dict:
-    """`python -X importtime` of what a warm `ddts simulate` imports: cumulative seconds of
-    each top-level package (the first line that imports it)."""
+    """`python -X importtime` of what a warm `ddts simulate` imports (in this order: jax,
+    diffrax, equinox, optimistix, lineax, ddts_jax): cumulative seconds of each top-level
+    package where it is first imported, so a package imported by an earlier one (equinox,
+    optimistix, lineax by diffrax) is counted in that one's too."""
     code = "import jax, diffrax, equinox, optimistix, lineax, ddts_jax._simulate, ddts_jax.io"
     p = subprocess.run([sys.executable, "-X", "importtime", "-c", code], env=env, cwd=cwd,
                        capture_output=True, text=True, check=True)  # fmt: skip
