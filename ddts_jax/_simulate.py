@@ -222,7 +222,7 @@ def _simulate_segments(params, command, y0, ts, rate, options) -> Solution:
             rel = _segments.relative_grid(ts, a, b, rate, size)
             frozen = status != Status.OK
             seg = jax.device_get(_segment_program(params, command, yh, _host(frozen),
-                                             _f64(ts[a]), _f64(rel), structure, numbers))
+                                                  _f64(ts[a]), _f64(rel), structure, numbers))
             seg = _trim_segment(seg, b - a + 1)
             pieces.append(_drop_first(seg, k))
             for key in STATS_KEYS:
