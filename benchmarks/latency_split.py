@@ -7,7 +7,9 @@ change (`--t1 CHANGED`: the same programs).  The floor (`python -c "import jax;
 jax.numpy.zeros(1).block_until_ready()"`, the fastest of 3) is timed in the same run, and so are the
 imports the warm path pays (`python -X importtime`, cumulative per top-level package).
 `model_traces` counts calls of the model's vector field and equilibrium while JAX traces
-(0: no program of the model was traced); `traced` names the programs JAX traced.
+(0: no program of the model was traced); `traced` names the programs JAX traced (a warm
+run traces only the wrapper that calls the exported program, under the program's name:
+milliseconds of `trace_s`).
 
     python benchmarks/latency_split.py [--t1 0.1] [--changed 0.2] [--repeats 2] [--out FILE]
 
