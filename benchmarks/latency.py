@@ -4,6 +4,7 @@ beside the floor every JAX program pays (`import jax; jax.numpy.zeros(1)`) measu
 same run.  Targets are ratios to that floor (issue "Time to first result").
 
     python benchmarks/latency.py [--repeats 3] [--readme] [--only small-changes]
+    python benchmarks/latency.py --only freqresp [--before main]
 
 Writes `benchmarks/latency.json`; `--readme` also puts the table into README.md between
 the `latency:start` / `latency:end` markers.
@@ -14,6 +15,12 @@ empty: `ddts simulate --t1 0.1` (cold), the same again, then another end time, a
 output rate and a facility file with only `beta_e` changed, each the first run after its
 change.  Target: <= 3x the floor, as a warm repeat.  `--only small-changes` measures the
 floor and this section only, and keeps the other sections of the JSON as they were.
+
+`--only freqresp` measures the floor and the row `ddts freqresp ... --method both` (cold and
+warm), replaces that row of the JSON (the row then carries its own `floor_s`) and keeps the
+rest; with `--before REF` the same command is measured first with the package of git commit
+REF (`git archive` into a temporary folder, run with PYTHONPATH there, its own empty cache),
+in the same run, as section `freqresp_before`.
 """
 
 from __future__ import annotations
@@ -39,6 +46,12 @@ DDTS = [sys.executable, "-m", "ddts_jax"]
 SIX_KEYS = ("hydraulics.beta_e", "hydraulics.K_c", "friction.B_p", "friction.F_f",
             "servo.K_g", "table.m_T")  # fmt: skip
 
+#: the README's dwell line (30 sine dwells and the linear response; issue 20, "Frequency
+#: response by dwells": warm <= 8x the floor)
+FREQRESP_BOTH = "ddts freqresp --axis x_I --amplitude 0.001 --method both"
+FREQRESP_BOTH_ARGV = ["freqresp", "--axis", "x_I", "--amplitude", "0.001", "--method", "both",
+                      "--out", "bode.csv", "--plot", "bode.png"]  # fmt: skip
+
 #: (name, argv after `ddts`, target ratio to the floor when warm or None, cold target)
 VERBS = [
     ("ddts --help", ["--help"], 0.5, None),
@@ -51,6 +64,7 @@ VERBS = [
     ("ddts freqresp --axis x_I --amplitude 0.001 --method linear",
      ["freqresp", "--axis", "x_I", "--amplitude", "0.001", "--method", "linear",
       "--out", "bode.csv", "--plot", "bode.png"], 4.0, None),
+    (FREQRESP_BOTH, FREQRESP_BOTH_ARGV, 8.0, None),
     ("ddts workspace --plot workspace.png", ["workspace", "--plot", "workspace.png"], 4.0, None),
 ]  # fmt: skip
 
@@ -145,8 +159,10 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3, help="warm repeats (median; default 3)")
     ap.add_argument("--readme", action="store_true", help="update README.md's table")
     ap.add_argument("--skip-identify", action="store_true", help="leave the identification out")
-    ap.add_argument("--only", choices=["small-changes"], default=None,
+    ap.add_argument("--only", choices=["small-changes", "freqresp"], default=None,
                     help="measure the floor and this section only; keep the JSON's others")
+    ap.add_argument("--before", metavar="REF", default=None,
+                    help="with --only freqresp: also measure git commit REF's code")
     args = ap.parse_args()
 
     work = Path(tempfile.mkdtemp(prefix="ddts_latency_"))
@@ -158,7 +174,8 @@ def main() -> None:
     floor = statistics.median(floors)
     rows = []
 
-    def measure(name, argv, target_warm=None, target_cold=None, cold=True):
+    def measure(name, argv, target_warm=None, target_cold=None, cold=True, env=env):
+        cache = Path(env["DDTS_CACHE_DIR"])
         shutil.rmtree(cache, ignore_errors=True)
         cold_s, rc, err = wall(argv, work, env) if cold else (float("nan"), 0, "")
         if rc != 0:
@@ -188,6 +205,44 @@ def main() -> None:
             update_readme(result)
         shutil.rmtree(work, ignore_errors=True)
         return
+    if args.only == "freqresp":
+        result = json.loads(OUT.read_text())
+        before = None
+        if args.before:
+            src = work / "before"
+            src.mkdir()
+            sha = subprocess.run(["git", "rev-parse", args.before], cwd=ROOT, check=True,
+                                 capture_output=True, text=True).stdout.strip()  # fmt: skip
+            archive = subprocess.run(["git", "archive", sha, "ddts_jax"], cwd=ROOT, check=True,
+                                     capture_output=True).stdout  # fmt: skip
+            subprocess.run(["tar", "-x", "-C", str(src)], input=archive, check=True)
+            env_b = {**env, "PYTHONPATH": str(src), "DDTS_CACHE_DIR": str(work / "cache_b")}
+            b = measure(FREQRESP_BOTH + f" (before: {sha[:10]})", DDTS + FREQRESP_BOTH_ARGV,
+                        8.0, None, env=env_b)  # fmt: skip
+            before = {**b, "commit": sha, "floor_s": floor}
+        env_a = {**env, "PYTHONPATH": str(ROOT)}
+        row = measure(FREQRESP_BOTH, DDTS + FREQRESP_BOTH_ARGV, 8.0, None, env=env_a)
+        row["floor_s"], row["floor_all_s"] = floor, floors
+        row["date"] = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+        row["load_average_start"] = load0
+        row["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT,
+                                       capture_output=True, text=True).stdout.strip()
+        names = [r["name"] for r in result["rows"]]
+        if FREQRESP_BOTH in names:
+            result["rows"][names.index(FREQRESP_BOTH)] = row
+        else:
+            i = names.index(VERBS[[v[0] for v in VERBS].index(FREQRESP_BOTH) - 1][0]) + 1
+            result["rows"].insert(i, row)
+        if before is not None:
+            result["freqresp_before"] = before
+            print(f"warm, after / before: {row['warm_s'] / before['warm_s']:.3f}; "
+                  f"cold: {row['cold_s'] / before['cold_s']:.3f}", flush=True)  # fmt: skip
+        OUT.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"wrote row {FREQRESP_BOTH!r} of {OUT}")
+        if args.readme:
+            update_readme(result)
+        shutil.rmtree(work, ignore_errors=True)
+        return
     for name, argv, target, cold_target in VERBS:
         measure(name, DDTS + argv, target, cold_target, cold=argv != ["--help"])
     (work / "example.py").write_text(readme_example())
@@ -205,7 +260,7 @@ def main() -> None:
     import jax
 
     result = {
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "commit": subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
                                  text=True).stdout.strip(),  # fmt: skip
         "machine": platform.processor() or platform.machine(),
@@ -230,7 +285,7 @@ def section_small_changes(work, env, floor, floors, load0) -> dict:
     import jax
 
     return {
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "commit": subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
                                  text=True).stdout.strip(),  # fmt: skip
         "machine": platform.processor() or platform.machine(),

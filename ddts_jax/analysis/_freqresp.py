@@ -217,9 +217,29 @@ def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> np.ndarray:
     return coef[0] + 1j * coef[1]
 
 
-def _dwell(params, command, k, amplitude, f, settle, periods, options, samples_per_period):
-    from .._simulate import simulate
+def _fit_all(t, pose, center, f, t1, window, periods, amplitude):
+    """Per frequency: the least-squares fit over the whole periods of `window` at the end."""
+    out = np.zeros((f.size, 6), dtype=complex)
+    for i, fi in enumerate(f):
+        ti = t if t.ndim == 1 else t[i]
+        n_per = max(periods, int(np.floor(window * fi)))
+        sel = ti >= t1 - n_per / fi - 1e-12
+        out[i] = fit_sinusoid(ti[sel], pose[i][sel] - np.asarray(center), fi) / amplitude
+    return out
+
+
+def _raise_failed(f, status):
     from .._status import Status
+
+    bad = np.flatnonzero(np.asarray(status) != 0)
+    if bad.size:
+        i = int(bad[0])
+        raise RuntimeError(f"dwell at {f[i]:g} Hz failed: {Status.text(status[i])}")
+
+
+def _dwell_adaptive(params, command, k, amplitude, f, settle, periods, options,
+                    samples_per_period):  # fmt: skip
+    from .._simulate import simulate
 
     center = jnp.asarray(command.pose(0.0))
     window = periods / float(f.min())
@@ -233,16 +253,40 @@ def _dwell(params, command, k, amplitude, f, settle, periods, options, samples_p
         return sol.t, sol.pose, sol.status
 
     t, pose, status = (np.asarray(a) for a in run(cmds))
-    bad = np.flatnonzero(status != 0)
-    if bad.size:
-        i = int(bad[0])
-        raise RuntimeError(f"dwell at {f[i]:g} Hz failed: {Status.text(status[i])}")
-    out = np.zeros((f.size, 6), dtype=complex)
-    for i, fi in enumerate(f):
-        n_per = max(periods, int(np.floor(window * fi)))
-        sel = t[i] >= t1 - n_per / fi - 1e-12
-        out[i] = fit_sinusoid(t[i][sel], pose[i][sel] - np.asarray(center), fi) / amplitude
-    return out
+    _raise_failed(f, status)
+    return _fit_all(t, pose, center, f, t1, window, periods, amplitude)
+
+
+def _dwell_fixed(params, command, k, amplitude, f, settle, periods, dt, samples_per_period):
+    import equinox as eqx
+
+    from .._equilibrium import equilibrium
+    from .._fixed_batch import fixed_step_batch
+    from .._segments import sample_times
+    from .._status import Status
+
+    center = jnp.asarray(command.pose(0.0))
+    window = periods / float(f.min())
+    t1 = settle + window
+    rate = samples_per_period * float(f.max())
+    ts = sample_times(0.0, t1, rate)
+    cmds = dwell_commands(center, k, amplitude, f, ExternalLoad.none())
+    B = f.size
+
+    def dwells(params, cmds):
+        ps = jax.tree.map(lambda x: jnp.broadcast_to(x, (B,) + jnp.shape(x)), params)
+        y0, found = jax.vmap(equilibrium, in_axes=(0, 0, None))(ps, cmds, 0.0)
+        y0 = jax.tree.map(lambda x: jnp.where(found.reshape((-1,) + (1,) * (x.ndim - 1)), x,
+                                              jnp.nan), y0)  # fmt: skip
+        r = fixed_step_batch(ps, cmds, t1, dt, y0=y0, batched_command=True, save_every=None,
+                             save_times=ts, channels=("pose",))
+        status = jnp.where(found, r.status, Status.INVALID_PARAMS)
+        return r.channels["pose"], status
+
+    params_a = jax.tree.map(lambda x: jnp.asarray(x) if eqx.is_array_like(x) else x, params)
+    pose, status = (np.asarray(a) for a in eqx.filter_jit(dwells)(params_a, cmds))
+    _raise_failed(f, status)
+    return _fit_all(ts, pose, center, f, t1, window, periods, amplitude)
 
 
 def frequency_response(
