@@ -1,11 +1,12 @@
 """Command-to-table frequency response: linearised transfer function and nonlinear sine dwell.
 
 `linear`: G(jw) = C (jwI - A)^-1 (B0 + jw B1 - w^2 B2) of `linearize` (exact Jacobians).
-`dwell`: one nonlinear `simulate` per frequency (all frequencies in one `jax.vmap`: a batch
-of `SineCommand`s) with amplitude `amplitude` on the commanded axis, from the closed-loop
-equilibrium; after a settling time the steady-state response of each pose component is fitted
-by least squares with a sin + cos + offset + drift at the command frequency over a whole
-number of periods at the end of the run.  Gain = fitted amplitude / commanded amplitude
+`dwell`: one nonlinear dwell per frequency with amplitude `amplitude` on the commanded axis,
+from the closed-loop equilibrium, all frequencies as one batch of the fixed-step batched
+engine (`fixed_step_batch`, each member its own `SineCommand`; `_dwell.py`); after a
+settling time the steady-state response of each pose component is fitted by least squares
+with a sin + cos + offset + drift at the command frequency over a whole number of periods
+at the end of the run.  Gain = fitted amplitude / commanded amplitude
 (dB), phase of the table relative to the command (degrees, unwrapped along frequency).
 """
 
@@ -13,13 +14,15 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from .._commands import POSE_NAMES, AbstractCommand, ExternalLoad, SineCommand
+from .._commands import POSE_NAMES, AbstractCommand
 from .._options import SolverOptions, resolve_options
 from .._params import Params
+from ._dwell import ENGINES as ENGINES
+from ._dwell import dwell_commands as dwell_commands
+from ._dwell import dwell_response
+from ._dwell import fit_sinusoid as fit_sinusoid
 from ._linearize import linearize, without_friction_band
 
 BODE_AXES = POSE_NAMES
@@ -193,102 +196,6 @@ def _linear(params, command, k, f, friction_band):
     return model.transfer(f)[:, :, k], model
 
 
-def dwell_commands(center, k: int, amplitude: float, frequency_hz, external) -> SineCommand:
-    """A batch of `SineCommand`s (leading axis = frequency) on pose component `k`."""
-    f = jnp.asarray(frequency_hz, dtype=jnp.float64)
-    n = f.shape[0]
-    delta = jnp.zeros(6).at[k].set(amplitude)
-    ext = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), external)
-    return SineCommand(
-        x0=jnp.broadcast_to(center, (n, 6)),
-        delta=jnp.broadcast_to(delta, (n, 6)),
-        omega_c=2.0 * jnp.pi * f,
-        external=ext,
-    )
-
-
-def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> np.ndarray:
-    """Least-squares complex amplitude c of y(t) ~ Im(c e^{j 2 pi f t}) + offset + drift;
-    y has shape (time, channels); returns (channels,) complex."""
-    w = 2 * np.pi * f
-    tc = t - t.mean()
-    X = np.stack([np.sin(w * t), np.cos(w * t), np.ones_like(t), tc], axis=1)
-    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
-    return coef[0] + 1j * coef[1]
-
-
-def _fit_all(t, pose, center, f, t1, window, periods, amplitude):
-    """Per frequency: the least-squares fit over the whole periods of `window` at the end."""
-    out = np.zeros((f.size, 6), dtype=complex)
-    for i, fi in enumerate(f):
-        ti = t if t.ndim == 1 else t[i]
-        n_per = max(periods, int(np.floor(window * fi)))
-        sel = ti >= t1 - n_per / fi - 1e-12
-        out[i] = fit_sinusoid(ti[sel], pose[i][sel] - np.asarray(center), fi) / amplitude
-    return out
-
-
-def _raise_failed(f, status):
-    from .._status import Status
-
-    bad = np.flatnonzero(np.asarray(status) != 0)
-    if bad.size:
-        i = int(bad[0])
-        raise RuntimeError(f"dwell at {f[i]:g} Hz failed: {Status.text(status[i])}")
-
-
-def _dwell_adaptive(params, command, k, amplitude, f, settle, periods, options,
-                    samples_per_period):  # fmt: skip
-    from .._simulate import simulate
-
-    center = jnp.asarray(command.pose(0.0))
-    window = periods / float(f.min())
-    t1 = settle + window
-    rate = samples_per_period * float(f.max())
-    cmds = dwell_commands(center, k, amplitude, f, ExternalLoad.none())
-
-    @jax.vmap
-    def run(cmd):
-        sol = simulate(params, cmd, t1, rate=rate, throw=False, options=options)
-        return sol.t, sol.pose, sol.status
-
-    t, pose, status = (np.asarray(a) for a in run(cmds))
-    _raise_failed(f, status)
-    return _fit_all(t, pose, center, f, t1, window, periods, amplitude)
-
-
-def _dwell_fixed(params, command, k, amplitude, f, settle, periods, dt, samples_per_period):
-    import equinox as eqx
-
-    from .._equilibrium import equilibrium
-    from .._fixed_batch import fixed_step_batch
-    from .._segments import sample_times
-    from .._status import Status
-
-    center = jnp.asarray(command.pose(0.0))
-    window = periods / float(f.min())
-    t1 = settle + window
-    rate = samples_per_period * float(f.max())
-    ts = sample_times(0.0, t1, rate)
-    cmds = dwell_commands(center, k, amplitude, f, ExternalLoad.none())
-    B = f.size
-
-    def dwells(params, cmds):
-        ps = jax.tree.map(lambda x: jnp.broadcast_to(x, (B,) + jnp.shape(x)), params)
-        y0, found = jax.vmap(equilibrium, in_axes=(0, 0, None))(ps, cmds, 0.0)
-        y0 = jax.tree.map(lambda x: jnp.where(found.reshape((-1,) + (1,) * (x.ndim - 1)), x,
-                                              jnp.nan), y0)  # fmt: skip
-        r = fixed_step_batch(ps, cmds, t1, dt, y0=y0, batched_command=True, save_every=None,
-                             save_times=ts, channels=("pose",))
-        status = jnp.where(found, r.status, Status.INVALID_PARAMS)
-        return r.channels["pose"], status
-
-    params_a = jax.tree.map(lambda x: jnp.asarray(x) if eqx.is_array_like(x) else x, params)
-    pose, status = (np.asarray(a) for a in eqx.filter_jit(dwells)(params_a, cmds))
-    _raise_failed(f, status)
-    return _fit_all(ts, pose, center, f, t1, window, periods, amplitude)
-
-
 def frequency_response(
     params: Params,
     command: AbstractCommand,
@@ -303,6 +210,8 @@ def frequency_response(
     rtol: float = 1e-8,
     samples_per_period: float = 20.0,
     options: SolverOptions | None = None,
+    engine: str = "fixed",
+    dt: float | None = None,
 ) -> Bode:
     """Response of the table pose to a sine command on `axis` about the pose of `command` at
     t = 0 (its external load is not applied).
@@ -316,7 +225,11 @@ def frequency_response(
       `bandwidth` is computed exactly and `dense` draws the curve on a fine grid.
     - dwell only: `settle` (s) before the fit window; the window holds at least `periods`
       periods of the lowest frequency (each frequency is fitted over the whole periods that
-      fit in it); `rtol` of the integrator; output samples per period of the highest frequency.
+      fit in it); output samples per period of the highest frequency (one grid for all).
+      `engine`: `"fixed"` (default: one `fixed_step_batch` of all frequencies, Tsit5 at the
+      step `dt`, default `_dwell.dwell_step(frequency_hz)`: 1e-3 dB / 0.01 deg) or
+      `"adaptive"` (one adaptive `simulate` per frequency under `jax.vmap`, `rtol` and
+      `options` of that solver; the earlier method, much slower).
     """
     k = _axis_index(axis)
     f = np.asarray(frequency_hz, dtype=float)
@@ -328,9 +241,11 @@ def frequency_response(
     if method == "linear":
         resp, model = _linear(params, command, k, f, True)
     elif method == "dwell":
-        opts = resolve_options(options, rtol=rtol, progress=False)
-        resp = _dwell(params, command, k, float(amplitude), f, settle, periods, opts,
-                      samples_per_period)  # fmt: skip
+        opts = resolve_options(options, rtol=rtol, progress=False) if engine == "adaptive" \
+            else None  # fmt: skip
+        resp = dwell_response(params, command, k, float(amplitude), f, settle=settle,
+                              periods=periods, samples_per_period=samples_per_period,
+                              engine=engine, dt=dt, options=opts)  # fmt: skip
     else:
         raise ValueError(f"unknown method {method!r}; use 'linear' or 'dwell'")
     return Bode(method, axis, f, resp, model)
