@@ -7,7 +7,8 @@ table modes against the undamped problem eig(K_h, M) of Merritt's oil-column sti
 modes and eigenvalues against the independent implementation's numbers (model-notes section
 5, in tests/data/reference_values.toml at the precision printed there), the workspace against
 scipy's rotations and the independent NumPy port, and the linear frequency response against
-nonlinear sine dwells (one vmapped simulate).
+nonlinear sine dwells (tests/test_freqresp_dwell.py has the batched engine against the adaptive
+solve and the linear limit).
 """
 
 from __future__ import annotations
@@ -258,7 +259,7 @@ def test_fit_sinusoid_recovers_amplitude_and_phase():
 
 
 def test_dwell_matches_linear_response(params, command):
-    """Three frequencies around the heave resonance, one vmapped solve, 1 mm heave without
+    """Three frequencies around the heave resonance, one batched solve, 1 mm heave without
     the friction band (with it the dwell is amplitude dependent): complex response within
     2e-3 of the linear one (geometric nonlinearity ~ amplitude / leg length)."""
     f = np.array([4.0, 16.0, 24.0])

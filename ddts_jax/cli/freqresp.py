@@ -33,9 +33,11 @@ on one --axis, about the pose of the command file at t = 0 (default: the embedde
 command's centre pose), at --n frequencies log-spaced from --fmin to --fmax.
   linear  the linearised transfer function C (jwI - A)^-1 (B0 + jw B1 - w^2 B2)
           (see ddts modes); independent of the amplitude
-  dwell   one nonlinear simulation per frequency, all in one jax.vmap, from the closed-loop
-          equilibrium; after 1 s of settling the steady sinusoid at the command frequency is
-          fitted (least squares) over the whole periods of a window of 4 periods of fmin
+  dwell   one nonlinear simulation per frequency from the closed-loop equilibrium, all
+          frequencies as one batch of the fixed-step engine (Tsit5, step 1/(20 fmax) or
+          5.5 ms if smaller, for 1e-3 dB / 0.01 deg); after 1 s of settling the steady
+          sinusoid at the command frequency is fitted (least squares) over the whole
+          periods of a window of 4 periods of fmin (output: 20 samples per period of fmax)
   both    both, overlaid in the plot
 The coulomb band makes the dwell amplitude-dependent (linear: viscous F_f/v_bw at rest);
 --no-friction-band sets F_f = 0 for both.
@@ -145,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
     methods = ("linear", "dwell") if args.method == "both" else (args.method,)
     bodes = []
     for m in methods:
-        what = (f"solving {len(f)} sine dwells at once (jax.vmap)" if m == "dwell"
+        what = (f"solving {len(f)} sine dwells at once (one fixed-step batch)" if m == "dwell"
                 else f"evaluating the linearised transfer function at {len(f)} frequencies")
         say(f"{m}: {what} ...")
         try:
