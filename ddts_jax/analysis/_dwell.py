@@ -16,9 +16,10 @@ command), the pose saved from Tsit5's dense output on the shared output grid.  T
   limit at low frequencies, and
 - 1 / (`STEPS_PER_PERIOD` f_max): the step at the highest frequency.  Measured on the
   README's case (benchmarks/dwell_accuracy.py, benchmarks/dwell_accuracy.json) against the
-  adaptive solve at rtol 1e-10: at 20 steps per period the error is below 1e-3 dB and
-  0.01 deg at every frequency.  The friction band (a steep force change at zero leg
-  velocity) keeps the fixed step's error from falling as h^5 there.
+  adaptive solve at rtol 1e-8: at 20 steps per period (1 ms) the differences stay below
+  1e-3 dB and 0.01 deg at every frequency (largest at 50 Hz), at 10 (2 ms) they do not.
+  The friction band (a steep force change at zero leg velocity) keeps the fixed step's
+  error from falling as h^5 there.
 
 One output grid serves every member (`fixed_step_batch` takes one `save_times`): the rate is
 `samples_per_period` f_max for all, so the low-frequency dwells are sampled as densely as
