@@ -295,10 +295,12 @@ class on_disk:  # noqa: N801  (used as a decorator-like wrapper)
     """`traced` served by an `ExportedFunction` in `<cache folder>/SIMULATE_FOLDER` while
     the compilation cache is on, `jax.export` can serialize and equinox's error mode is
     "nan" (the command line's; with "raise" the solves contain host callbacks, which
-    neither `jax.export` nor the cache keeps); otherwise `traced` itself."""
+    neither `jax.export` nor the cache keeps); otherwise `traced` itself.  `key`: what
+    `traced` depends on that its arguments do not show (`ExportedFunction`)."""
 
-    def __init__(self, traced: Callable, name: str, folder: str = SIMULATE_FOLDER):
-        self.traced, self.name, self.folder = traced, name, folder
+    def __init__(self, traced: Callable, name: str, folder: str = SIMULATE_FOLDER,
+                 key: Any = ()):  # fmt: skip
+        self.traced, self.name, self.folder, self.key = traced, name, folder, key
         self._by_folder: dict[str, ExportedFunction] = {}
 
     def exported(self) -> ExportedFunction | None:
@@ -308,7 +310,7 @@ class on_disk:  # noqa: N801  (used as a decorator-like wrapper)
             return None
         if cache not in self._by_folder:
             self._by_folder[cache] = ExportedFunction(self.traced, Path(cache) / self.folder,
-                                                      self.name)  # fmt: skip
+                                                      self.name, self.key)  # fmt: skip
         return self._by_folder[cache]
 
     def __call__(self, *args):

@@ -32,7 +32,7 @@ frequency under `jax.vmap` (rtol from `options`), the same grid and fit.
 A failed member (stroke limit, non-finite state, no equilibrium) raises `RuntimeError`
 naming its frequency and the reason.  The compiled program is kept per (B, t1, step, rate)
 in the process and, with the CLI's compilation cache, exported to disk
-(`ddts_jax.sweep._export`): a later process loads it instead of tracing it.
+(`ddts_jax._export.on_disk`): a later process loads it instead of tracing it.
 """
 
 from __future__ import annotations
@@ -121,7 +121,7 @@ def _program(B: int, t1: float, dt: float, rate: float):
     from .._fixed_batch import fixed_step_batch
     from .._segments import sample_times
     from .._status import Status
-    from ..sweep._export import maybe_exported
+    from .._export import on_disk
 
     ts = sample_times(0.0, t1, rate)
 
@@ -141,8 +141,9 @@ def _program(B: int, t1: float, dt: float, rate: float):
         status = jnp.where(found, r.status, Status.INVALID_PARAMS).astype(jnp.int32)
         return r.channels["pose"], status
 
-    fn = maybe_exported(eqx.filter_jit(freqresp_dwells), ("freqresp_dwells",) + key, False,
-                        name="freqresp_dwells")  # fmt: skip
+    # the step, end time and grid are constants of the trace: they go into the file key
+    fn = on_disk(eqx.filter_jit(freqresp_dwells), "freqresp_dwells",
+                 folder="ddts_analysis_exports", key=("freqresp_dwells",) + key)  # fmt: skip
     _PROGRAMS[key] = (fn, ts)
     return fn, ts
 
