@@ -151,12 +151,11 @@ COMMAND_TYPES = {
 
 
 def command_type_name(command: AbstractCommand) -> str:
-    from ._signals import ChirpCommand, SumOfSinesCommand
-
-    if isinstance(command, ChirpCommand):
-        return "chirp"
-    if isinstance(command, SumOfSinesCommand) and command.signal_type in ("multisine", "random"):
-        return command.signal_type
+    """The `type` of `command` in a command file (a test signal names its own:
+    `_signals.py`, `command_type`)."""
+    kind = getattr(command, "command_type", None)
+    if kind is not None:
+        return kind
     for name, cls in COMMAND_TYPES.items():
         if isinstance(command, cls):
             return name

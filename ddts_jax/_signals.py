@@ -68,6 +68,11 @@ class ChirpCommand(AbstractCommand):
     external: ExternalLoad
     sweep: str = eqx.field(static=True, default="linear")
 
+    @property
+    def command_type(self) -> str:
+        """Its `type` in a command file (`_commands.command_type_name`)."""
+        return "chirp"
+
     def _phase(self, t):
         """(phi, phi', phi'') of the sweep at t in [0, T]."""
         f0, f1, T = self.f_start, self.f_end, self.duration
@@ -111,6 +116,12 @@ class SumOfSinesCommand(AbstractCommand):
     external: ExternalLoad
     signal_type: str = eqx.field(static=True, default="sines")
     spec: tuple = eqx.field(static=True, default=())
+
+    @property
+    def command_type(self) -> str | None:
+        """Its `type` in a command file (`_commands.command_type_name`); None for plain
+        sines, which no command file describes."""
+        return self.signal_type if self.signal_type in ("multisine", "random") else None
 
     def trajectory(self, t):
         om = 2 * jnp.pi * self.frequency_hz

@@ -17,7 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._commands import AbstractCommand, ExternalLoad, TableCommand
+from .._commands import POSE_NAMES, AbstractCommand, ExternalLoad, TableCommand
+from .._errors import InputError
 
 
 def knot_grid(t1: float, knot_spacing: float) -> np.ndarray:
@@ -76,3 +77,33 @@ class SplineMap(eqx.Module):
         coeffs = jnp.einsum("kij,jd->kid", self.matrix, values)
         return TableCommand(knots=self.knots, coeffs=coeffs,
                             external=external if external is not None else ExternalLoad.none())
+
+
+def error_weights(t: np.ndarray, settle: float) -> np.ndarray:
+    """Weight of the error in the update: 0 before settle/2, a half-cosine ramp to 1 at
+    `settle`, 1 after (all 1 for settle = 0)."""
+    if settle <= 0:
+        return np.ones_like(t)
+    x = np.clip((t - 0.5 * settle) / (0.5 * settle), 0.0, 1.0)
+    return 0.5 * (1.0 - np.cos(np.pi * x))
+
+
+def axes_indices(axes) -> tuple[int, ...]:
+    """The pose indices (0..5) of `axes` (names of `POSE_NAMES`; None: all six), sorted;
+    `InputError` for an unknown name."""
+    if axes is None:
+        return tuple(range(6))
+    names = [axes] if isinstance(axes, str) else list(axes)
+    if not names:
+        raise InputError(argument="axes", value=axes, what="must name at least one of " + ", ".join(POSE_NAMES))
+    out = []
+    for a in names:
+        if a not in POSE_NAMES:
+            raise InputError(argument="axes", value=a, what=f"unknown axis; use {', '.join(POSE_NAMES)}")
+        out.append(POSE_NAMES.index(a))
+    return tuple(sorted(set(out)))
+
+
+def to_knots(e: np.ndarray, t: np.ndarray, tk: np.ndarray) -> np.ndarray:
+    e = np.where(np.isfinite(e), e, 0.0)
+    return np.stack([np.interp(tk, t, e[:, j]) for j in range(6)], axis=1)

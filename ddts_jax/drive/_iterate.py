@@ -35,7 +35,15 @@ from ._enforce import mask as enforce_mask
 from ._frf import closed_loop_frf, frequencies, frf_inverse
 from ._gn import directions, lm_coefficients, response_and_jacobian
 from ._gn import windows as windows_gn
-from ._grid import SplineMap, knot_grid, sample_command, table_command
+from ._grid import (
+    SplineMap,
+    axes_indices,
+    error_weights,
+    knot_grid,
+    sample_command,
+    table_command,
+    to_knots,
+)
 from ._limits import (
     DriveLimits,
     check_kinematics,
@@ -61,37 +69,7 @@ METHODS = ("frf", "gauss-newton")
 # --- error measures ------------------------------------------------------------------------
 
 
-def error_weights(t: np.ndarray, settle: float) -> np.ndarray:
-    """Weight of the error in the update: 0 before settle/2, a half-cosine ramp to 1 at
-    `settle`, 1 after (all 1 for settle = 0)."""
-    if settle <= 0:
-        return np.ones_like(t)
-    x = np.clip((t - 0.5 * settle) / (0.5 * settle), 0.0, 1.0)
-    return 0.5 * (1.0 - np.cos(np.pi * x))
-
-
 # --- the iteration -------------------------------------------------------------------------
-
-
-def axes_indices(axes) -> tuple[int, ...]:
-    """The pose indices (0..5) of `axes` (names of `POSE_NAMES`; None: all six), sorted;
-    `InputError` for an unknown name."""
-    if axes is None:
-        return tuple(range(6))
-    names = [axes] if isinstance(axes, str) else list(axes)
-    if not names:
-        raise InputError(argument="axes", value=axes, what="must name at least one of " + ", ".join(POSE_NAMES))
-    out = []
-    for a in names:
-        if a not in POSE_NAMES:
-            raise InputError(argument="axes", value=a, what=f"unknown axis; use {', '.join(POSE_NAMES)}")
-        out.append(POSE_NAMES.index(a))
-    return tuple(sorted(set(out)))
-
-
-def _to_knots(e: np.ndarray, t: np.ndarray, tk: np.ndarray) -> np.ndarray:
-    e = np.where(np.isfinite(e), e, 0.0)
-    return np.stack([np.interp(tk, t, e[:, j]) for j in range(6)], axis=1)
 
 
 def _scaled(ref0: np.ndarray, values: np.ndarray, s: float) -> np.ndarray:
@@ -358,7 +336,7 @@ def iterate(
 
     def frf_step(state):
         # the mean error against the aim over the facilities (one without `robust`)
-        e = np.mean([_to_knots(err, tf, tk) for err in state["errors"]], axis=0)
+        e = np.mean([to_knots(err, tf, tk) for err in state["errors"]], axis=0)
         return gain * np.asarray(K(jnp.asarray(w_k * e)))
 
     def try_step(values, s):

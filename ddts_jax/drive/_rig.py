@@ -34,7 +34,7 @@ from .._errors import InputError
 from .._params import Params
 from ._enforce import mask as enforce_mask
 from ._frf import closed_loop_frf, frequencies, frf_inverse
-from ._grid import sample_command, table_command
+from ._grid import axes_indices, error_weights, sample_command, table_command, to_knots
 from ._limits import DriveLimits, kinematic_limits, response_limits, solution_failure
 from ._result import _clean, format_errors, peak_by_axis, peak_error, split_errors
 
@@ -190,7 +190,6 @@ def step(
     FRF band); a candidate that cannot be brought within the limits is `stopped`.
     """
     from .._simulate import simulate
-    from ._iterate import axes_indices, _to_knots, error_weights
 
     names = {"drive": "the drive", "response": "the response", **(names or {})}
     limits = DriveLimits() if limits is None else limits
@@ -218,7 +217,7 @@ def step(
     r_f = sample_command(target, tf)
     e = r_f - y
     w_k = error_weights(tk, settle)[:, None]
-    s = gain * np.asarray(K(jnp.asarray(w_k * _to_knots(e, tf, tk))))
+    s = gain * np.asarray(K(jnp.asarray(w_k * to_knots(e, tf, tk))))
     pad = max(float(limit_pad), 3.0 * float(tk[1] - tk[0]))
 
     rejected, times_acc, s_try, limited, predicted, stopped = [], np.zeros(0), s, False, None, None

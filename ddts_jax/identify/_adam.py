@@ -10,7 +10,12 @@ import numpy as np
 import optax
 
 from .._status import Status
-from ._loss import residuals_and_jacobian, residuals_jacobian_status, residuals_plain
+from ._loss import (
+    residuals_and_jacobian,
+    residuals_jacobian_status,
+    residuals_plain,
+    values_text,
+)
 
 _rj = eqx.filter_jit(residuals_and_jacobian)
 _rjs = eqx.filter_jit(residuals_jacobian_status)
@@ -30,7 +35,6 @@ def run_adam(problem, ys, max_iter, learning_rate, rtol, progress, sources):
     # (checkpointed adjoint) for many.  An evaluation whose simulation failed is never taken
     # as the best point (and counted); a failed start raises `FitError`.
     from ._failures import FitError, failure_detail, first_failure
-    from ._fit import values_text
 
     p = ys.shape[1]
     schedule = optax.cosine_decay_schedule(learning_rate, max_iter, alpha=0.01)

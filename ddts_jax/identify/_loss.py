@@ -357,3 +357,14 @@ def build_problem(
 
 def initial_values(problem: Problem) -> np.ndarray:
     return np.array([float(get_value(problem.params, k)) for k in problem.keys])
+
+
+def values_text(problem: Problem, theta) -> str:
+    """The parameter values at `theta`, by key with units, for progress lines:
+    `hydraulics.beta_e = 7.00123e+08 Pa, friction.B_p = 2000.00 N s/m` (6 significant
+    digits; the optimiser's log-space theta is not shown)."""
+    from .._units import format_value, param_unit
+
+    values = np.asarray(from_theta(problem, jnp.asarray(theta)))
+    return ", ".join(f"{k} = {format_value(v, param_unit(k), 6)}"
+                     for k, v in zip(problem.keys, values))  # fmt: skip
