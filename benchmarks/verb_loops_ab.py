@@ -49,9 +49,9 @@ def run(argv, loops: bool, work: Path, env) -> float:
     r = subprocess.run([sys.executable, "-c", RUN.format(loops=loops), *argv], cwd=work,
                        env=env, capture_output=True, text=True)  # fmt: skip
     wall = time.perf_counter() - t0
-    if r.returncode != 0:
+    if r.returncode != 0 and not (r.returncode == 1 and "no usable fit" in r.stderr):
         raise SystemExit(f"{argv[0]} (loops={loops}) exited {r.returncode}: {r.stderr[-800:]}")
-    return wall
+    return wall if r.returncode == 0 else -wall  # negative: the fit stopped unconverged
 
 
 def main() -> None:

@@ -27,10 +27,11 @@ a process it is a guest in (a Python program that imports it).  Its *own* proces
     it (forward mode and fixed steps are right; the recomputing backward pass of
     `RecursiveCheckpointAdjoint` is needed to see it): `benchmarks/xla_loop_gradient/`.
     So only what takes no reverse-mode derivative through a solve sets it: `ddts simulate`,
-    `ddts sweep` and its workers (`SWEEP_WORKER_XLA_FLAGS`; gradients by forward mode),
-    `ddts freqresp` and `ddts identify` with Levenberg-Marquardt (forward-mode Jacobians;
-    not with `--optimizer adam`).  `tests/test_xla_settings.py` checks that the forward-mode
-    Jacobians of identification and of a sweep agree with and without it.
+    `ddts sweep` and its workers (`SWEEP_WORKER_XLA_FLAGS`; per-sample gradients by forward
+    mode) and `ddts freqresp`.  `tests/test_xla_settings.py` checks that a forward-mode
+    Jacobian through the adaptive solve agrees with and without it.  `ddts identify` keeps
+    the default: with it, the six-key fit of `benchmarks/latency.py` stopped on a plateau
+    (benchmarks/verb_loops_ab.py), which is not understood yet.
 - `EQX_ON_ERROR=nan`: diffrax checks its sample times with `eqx.error_if` on traced values;
   in equinox's default mode those are host callbacks, which JAX keeps out of the persistent
   compilation cache (`_cache.py`) and `jax.export` cannot serialize.  The project's sample

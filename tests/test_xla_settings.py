@@ -80,10 +80,11 @@ def _loops(argv) -> bool:
 def test_only_verbs_without_reverse_mode_ask_for_it():
     identify = ["identify", "--log", "x.csv", "--fit", "table.m_T", "--out", "y.toml"]
     for argv in (["simulate"], ["sweep", "--t1", "1", "--vary", "table.m_T=uniform:1:2",
-                                "--out", "s.pq"], ["freqresp"], identify):  # fmt: skip
+                                "--out", "s.pq"], ["freqresp"]):  # fmt: skip
         assert _loops(argv) is True, argv
-    # Adam differentiates the loss in reverse mode through the solve
-    for argv in (identify + ["--optimizer", "adam"], ["modes"], ["workspace"],
+    # Adam differentiates the loss in reverse mode through the solve; identification keeps
+    # the default compilation (`cli/identify.py`)
+    for argv in (identify, identify + ["--optimizer", "adam"], ["modes"], ["workspace"],
                  ["drive", "--target", "t.csv", "--out", "d.csv"]):
         assert _loops(argv) is False, argv
 
@@ -119,9 +120,10 @@ print(json.dumps({"r": np.asarray(r).tolist(), "J": np.asarray(J).tolist(),
 
 
 def test_forward_mode_jacobians_agree_under_single_kernel_loops(tmp_path):
-    """Levenberg-Marquardt's Jacobian (forward mode through the adaptive solve) is the same
-    with and without single-kernel loops (the setting gets *reverse* mode wrong with jaxlib
-    0.10.1: `benchmarks/xla_loop_gradient/`), so `ddts identify` may use it."""
+    """A forward-mode Jacobian through the adaptive solve (identification's) is the same with
+    and without single-kernel loops (the setting gets *reverse* mode wrong with jaxlib
+    0.10.1: `benchmarks/xla_loop_gradient/`): the evidence that the sweep's per-sample
+    gradients (forward mode) may run under it."""
     code = _JACOBIANS.replace("LOG", str(tmp_path / "log.csv"))
     on = json.loads(_python(code, xla_flags=SINGLE_KERNEL_LOOPS))
     off = json.loads(_python(code, xla_flags=""))

@@ -232,7 +232,7 @@ SUBCOMMAND = Subcommand(
     epilog=_EPILOG,
     add_arguments=_add_arguments,
     run=_run,
-    # Levenberg-Marquardt's Jacobians are forward mode; Adam's gradient is reverse mode,
-    # which single-kernel loops get wrong with jaxlib 0.10.1 (`_workers.py`)
-    single_kernel_loops=lambda args: args.optimizer == "lm",
+    # not single-kernel loops: Adam's gradient is reverse mode (wrong under them with jaxlib
+    # 0.10.1), and with Levenberg-Marquardt the six-key fit of benchmarks/latency.py stopped
+    # on a plateau under them (benchmarks/verb_loops_ab.py's first run; `_workers.py`)
 )

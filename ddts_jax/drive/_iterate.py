@@ -52,14 +52,14 @@ from ._limits import (
     response_limits,
     solution_failure,
 )
+from ._result import DriveResult as DriveResult
 from ._result import (
-    DriveResult as DriveResult,
     _finite,
-    peak_by_axis as peak_by_axis,
-    peak_error as peak_error,
-    rms_error as rms_error,
     split_errors,
 )
+from ._result import peak_by_axis as peak_by_axis
+from ._result import peak_error as peak_error
+from ._result import rms_error as rms_error
 from ._rig import measured_frf
 from ._robust import ROBUST_KEYS, ROBUST_REL, batch_solutions, perturbed_facilities
 

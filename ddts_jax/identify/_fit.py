@@ -30,7 +30,6 @@ from .._params import Params, set_value, validate_params
 from .._status import Status
 from ._logs import Log
 from ._loss import (
-    Problem,
     build_problem,
     dvalue_dtheta,
     from_theta,
