@@ -37,6 +37,7 @@ from ._loss import (
     residuals_and_jacobian,
     residuals_jacobian_status,
     to_theta,
+    values_text,
 )
 from ._report import rms_by_group as _rms
 from ._uncertainty import (
