@@ -35,6 +35,7 @@ consistent for any L.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import NamedTuple
 
 import diffrax
@@ -43,10 +44,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._commands import POSE_NAMES, AbstractCommand
+from ._channels import CHANNELS as CHANNELS
+from ._channels import leg_lengths, output_channels, stroke_bounds, stroke_margins
+from ._commands import AbstractCommand
 from ._equilibrium import initial_state
-from ._kinematics import actuator_frames, leg_commands, leg_vectors, rotation_matrix
-from ._linalg import rows_dot
+from ._metrics import Metric, MetricSet
 from ._params import Params
 from ._state import LAYOUT, N_STATES, State
 from ._status import Status
@@ -176,8 +178,8 @@ class FixedStepResult(eqx.Module):
 
     `t` (T,): the saved times (every `save_every` steps, t0 included); `state`: the `State`
     at those times (B, T, ...), or None when `save_state=False`; `l_p`, `l_c`, `pose`,
-    `cmd_pose`, `dp` (B, T, 6) where asked for (`channels`); `metrics` a dict of (B,) running
-    sweep metrics (`metrics=True`, see `running_metrics`); `error` a dict of (B,) error
+    `cmd_pose`, `dp` (B, T, 6) where asked for (`channels`); `metrics` a dict of (B,) streaming
+    metrics (`metrics`, `_metrics.MetricSet`); `error` a dict of (B,) error
     estimates from Tsit5's embedded pair (`ERROR_NAMES`; with `metric_times` / `save_times`,
     otherwise empty); `y_end` the final `State`; `status` 0 ok / 2 non-finite / 3 stroke;
     `t_end` the last good time; `n_steps` the steps taken."""
@@ -193,77 +195,23 @@ class FixedStepResult(eqx.Module):
     n_steps: int = eqx.field(static=True)
 
 
-#: the channels `fixed_step_batch` can save (six columns each; `Solution`'s meanings)
-CHANNELS = ("pose", "cmd_pose", "l_p", "ldot_p", "l_c", "p1", "p2", "dp")
+def _metric_set(metrics) -> MetricSet | None:
+    """`fixed_step_batch`'s `metrics` argument as a `MetricSet` (None: no metrics)."""
+    if isinstance(metrics, MetricSet):
+        return metrics
+    if metrics is True:
+        return MetricSet()
+    if metrics is False or metrics is None:
+        return None
+    if isinstance(metrics, Mapping):
+        return MetricSet(metrics)
+    raise TypeError(f"metrics must be a bool, a mapping of Metric or a MetricSet, got "
+                    f"{type(metrics).__name__}")
 
 
-def _member_outputs(p, c, t, y: State, extra: tuple[str, ...] = ()):
-    """l_p, l_c, pose, cmd_pose, dp of one member at time t, and the `extra` channels
-    (ldot_p, p1, p2) when asked for."""
-    A = rotation_matrix(y.euler)
-    r_s = leg_vectors(p.geometry, y.r_I, A)
-    l_p = jnp.sqrt(jnp.sum(r_s**2, axis=-1))
-    pose_c, rate_c, acc_c = c.trajectory(t)
-    l_c = leg_commands(p, pose_c, rate_c, acc_c)[0]
-    out = {"l_p": l_p, "l_c": l_c, "pose": y.pose, "cmd_pose": pose_c, "dp": y.p1 - y.p2}
-    if "ldot_p" in extra:
-        frames = actuator_frames(p, y.r_I, A)
-        out["ldot_p"] = rows_dot(frames.J, jnp.concatenate([y.v_T, y.omega]))
-    if "p1" in extra:
-        out["p1"] = y.p1
-    if "p2" in extra:
-        out["p2"] = y.p2
-    return out
-
-
-def _stroke_margin_from(p, l_p):
-    act = p.actuator
-    return jnp.min(jnp.minimum(l_p - act.l_0, act.l_0 + act.l_pm - l_p))
-
-
-#: the sweep's built-in metrics (ddts_jax.sweep._spec.BUILTIN_METRICS), accumulated per step.
-METRIC_NAMES = (
-    "max_leg_error", "rms_leg_error", *(f"max_pose_error_{n}" for n in POSE_NAMES),
-    "max_abs_dp", "min_stroke_margin", "max_bending",
-)  # fmt: skip
-
-
-def _metrics_init(B):
-    z = jnp.zeros((B,))
-    return {"max_leg": z, "sum_sq": z, "n_after": z, "pose": jnp.zeros((B, 6)),
-            "dp": z, "margin": jnp.full((B,), jnp.inf), "bend2": z}  # fmt: skip
-
-
-def _metrics_update(acc, t, settle, out, y: State, p, live):
-    after = (t >= settle - 1e-12) & live
-    err = jnp.abs(out["l_p"] - out["l_c"])  # (B, 6)
-    w = after[:, None]
-    l_0, l_pm = (jnp.reshape(x, (-1, 1)) for x in (p.actuator.l_0, p.actuator.l_pm))
-    margin = jnp.minimum(out["l_p"] - l_0, l_0 + l_pm - out["l_p"])
-    bend2 = y.q_e[..., 0] ** 2 + y.q_e[..., 1] ** 2
-    return {
-        "max_leg": jnp.maximum(acc["max_leg"], jnp.max(jnp.where(w, err, 0.0), axis=-1)),
-        "sum_sq": acc["sum_sq"] + jnp.sum(jnp.where(w, err, 0.0) ** 2, axis=-1),
-        "n_after": acc["n_after"] + jnp.where(after, 6.0, 0.0),
-        "pose": jnp.maximum(acc["pose"], jnp.where(w, jnp.abs(out["pose"] - out["cmd_pose"]),
-                                                   0.0)),  # fmt: skip
-        "dp": jnp.maximum(acc["dp"], jnp.where(live, jnp.max(jnp.abs(out["dp"]), -1), 0.0)),
-        "margin": jnp.minimum(acc["margin"], jnp.where(live, jnp.min(margin, -1), jnp.inf)),
-        "bend2": jnp.maximum(acc["bend2"], jnp.where(live, jnp.max(bend2, -1), 0.0)),
-    }
-
-
-def _metrics_finish(acc):
-    out = {
-        "max_leg_error": acc["max_leg"],
-        "rms_leg_error": jnp.sqrt(acc["sum_sq"] / jnp.maximum(acc["n_after"], 6.0)),
-    }
-    for j, n in enumerate(METRIC_NAMES[2:8]):
-        out[n] = acc["pose"][:, j]
-    out["max_abs_dp"] = acc["dp"]
-    out["min_stroke_margin"] = acc["margin"]
-    out["max_bending"] = jnp.sqrt(acc["bend2"])
-    return out
+def _min_stroke_margin(p, l_p):
+    """The smallest stroke margin of one member's legs `l_p` (6,), m."""
+    return jnp.min(stroke_margins(l_p, *stroke_bounds(p.actuator.l_0, p.actuator.l_pm)))
 
 
 def fixed_step_batch(
@@ -279,7 +227,7 @@ def fixed_step_batch(
     save_every: int | None = 1,
     channels: tuple[str, ...] = ("l_p",),
     save_state: bool = False,
-    metrics: bool = False,
+    metrics: bool | Mapping[str, Metric] | MetricSet = False,
     settle: float = 0.0,
     linear_groups: tuple[str, ...] = SERVO_GROUPS,
     checkpoint_steps: bool = True,
@@ -300,8 +248,10 @@ def fixed_step_batch(
     - `save_every`: outputs every `save_every` steps (t0 included), None: none.  `channels`:
       which of `CHANNELS` (``pose, cmd_pose, l_p, ldot_p, l_c, p1, p2, dp``) to save;
       `save_state`: also the full State.
-    - `metrics`: accumulate the sweep's built-in metrics at every step end (times >= `settle`
-      for the leg and pose errors), so no time history is needed.
+    - `metrics`: accumulate streaming metrics (`_metrics.Metric`) at every step end, so no
+      time history is needed: True the sweep's built-in ones (`BUILTIN_METRICS`), a mapping
+      {name: Metric} those and these, or a `MetricSet`; `settle` is the samples' settle
+      time (the leg and pose errors count t >= settle).
     - `metric_times` (with `metrics=True`), `save_times` (with `save_every=None`): increasing
       times in [t0, t1] (host numbers, e.g. `sample_times(t0, t1, rate)`) at which to take
       the metrics and to save `channels` instead of at step ends: the state there is Tsit5's
@@ -320,6 +270,8 @@ def fixed_step_batch(
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    mset = _metric_set(metrics)
+    metrics = mset is not None
     if not (t1 > t0 and dt > 0):
         raise ValueError(f"need t1 > t0 and dt > 0, got t0={t0}, t1={t1}, dt={dt}")
     n = max(1, int(np.ceil((t1 - t0) / dt - 1e-9)))
@@ -341,11 +293,11 @@ def fixed_step_batch(
     bad = [ch for ch in channels if ch not in CHANNELS]
     if bad:
         raise ValueError(f"unknown channels {bad}: use some of {', '.join(CHANNELS)}")
-    extra = tuple(ch for ch in channels if ch in ("ldot_p", "p1", "p2"))
+    names = tuple(dict.fromkeys(("l_p",) + tuple(channels) + (mset.channels if mset else ())))
 
     def member_out(t, Y):
         ys = State.from_flat(Y * scale)
-        return jax.vmap(lambda p, cc, y: _member_outputs(p, cc, t, y, extra),
+        return jax.vmap(lambda p, cc, y: output_channels(p, cc, t, y, names),
                         in_axes=(0, cax, 0))(params, command, ys), ys  # fmt: skip
 
     Y0 = y0.to_flat() / scale
@@ -446,7 +398,7 @@ def fixed_step_batch(
                 return Y + h * jnp.tensordot(b_, ks, axes=1)
 
     def member_legs(p, y):
-        return jnp.sqrt(jnp.sum(leg_vectors(p.geometry, y.r_I, rotation_matrix(y.euler))**2, -1))
+        return leg_lengths(p, y)
 
     def legs_from_state(ys):
         return jax.vmap(member_legs)(params, ys)
@@ -456,7 +408,7 @@ def fixed_step_batch(
 
     def margin_of(ys, out):
         l_p = out["l_p"] if out is not None else legs_from_state(ys)
-        return jax.vmap(_stroke_margin_from)(params, l_p)
+        return jax.vmap(_min_stroke_margin)(params, l_p)
 
     if metric_times is not None or save_times is not None:
         if method != "tsit5":
@@ -473,7 +425,7 @@ def fixed_step_batch(
             f=f, member_out=member_out, margin_of=margin_of, legs_of=legs_of, params=params,
             Y0=Y0, scale=scale, t0=float(t0), h=h, n=n, B=B, settle=settle,
             channels=tuple(channels), metric_times=metric_times, save_times=save_times,
-            checkpoint_steps=checkpoint_steps,
+            checkpoint_steps=checkpoint_steps, mset=mset,
         )  # fmt: skip
 
     save = save_every is not None
@@ -492,7 +444,7 @@ def fixed_step_batch(
             d["state"] = ys
         return d
 
-    acc0 = _metrics_update(_metrics_init(B), t0, settle, out0, ys0, params, live0) if metrics \
+    acc0 = mset.update_batch(mset.init(B), t0, settle, out0, ys0, params, live0) if metrics \
         else {}  # fmt: skip
 
     def advance(carry, k, record):
@@ -511,7 +463,7 @@ def fixed_step_batch(
         t_end = jnp.where(ok, tn, t_end)
         Yn = jnp.where(ok[:, None], Yn, Y)
         if metrics:
-            acc = _metrics_update(acc, tn, settle, out, ys, params, ok)
+            acc = mset.update_batch(acc, tn, settle, out, ys, params, ok)
         rec = None
         if record:
             rec = jax.tree.map(lambda x: jnp.where(
@@ -547,7 +499,7 @@ def fixed_step_batch(
         t=jnp.asarray(ts),
         channels=chans,
         state=state,
-        metrics=_metrics_finish(acc) if metrics else {},
+        metrics=mset.finish_batch(acc) if metrics else {},
         error={},
         y_end=State.from_flat(Y * scale),
         status=status,
@@ -659,7 +611,7 @@ def _error_finish(acc):
 
 def _dense_solve(*, f, member_out, margin_of, legs_of, params, Y0, scale, t0, h, n, B, settle,
                  channels, metric_times, save_times,
-                 checkpoint_steps) -> FixedStepResult:  # fmt: skip
+                 checkpoint_steps, mset=None) -> FixedStepResult:  # fmt: skip
     """`fixed_step_batch` with Tsit5 and its dense output (see there)."""
     a, b, c = _tableau("tsit5")
     S = len(b)  # six stages; the seventh is f at the step end (FSAL: the next step's first)
@@ -706,9 +658,9 @@ def _dense_solve(*, f, member_out, margin_of, legs_of, params, Y0, scale, t0, h,
                         jnp.where(~(margin0 > 0.0), STATUS_STROKE, STATUS_NONFINITE))  # fmt: skip
     acc0 = {}
     if mp is not None:
-        acc0 = _metrics_init(B)
+        acc0 = mset.init(B)
         if mp.start:
-            acc0 = _metrics_update(acc0, t0, settle, out0, ys0, params, live0)
+            acc0 = mset.update_batch(acc0, t0, settle, out0, ys0, params, live0)
     K0 = f(t0, Y0)
 
     def body(carry, xs):
@@ -729,8 +681,8 @@ def _dense_solve(*, f, member_out, margin_of, legs_of, params, Y0, scale, t0, h,
             theta, tau, mask = mx
             outs, ys = at_points(Y, K, theta, tau)
             for j in range(mp.m):
-                acc = _metrics_update(acc, tau[j], settle, take(outs, j), take(ys, j), params,
-                                      ok & mask[j])  # fmt: skip
+                acc = mset.update_batch(acc, tau[j], settle, take(outs, j), take(ys, j), params,
+                                        ok & mask[j])  # fmt: skip
         rec = None
         if sp is not None and sp.m:
             theta, tau, mask = sx
@@ -764,7 +716,7 @@ def _dense_solve(*, f, member_out, margin_of, legs_of, params, Y0, scale, t0, h,
         t=ts,
         channels=chans,
         state=None,
-        metrics=_metrics_finish(acc) if mp is not None else {},
+        metrics=mset.finish_batch(acc) if mp is not None else {},
         error=_error_finish(err),
         y_end=State.from_flat(Y * scale),
         status=status,

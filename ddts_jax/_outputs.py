@@ -31,9 +31,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-#: `Solution.status` of a run stopped at the stroke limit (`_simulate.STATUS_STROKE`).
-_STATUS_STROKE = 3
-
 
 def null_pressure(p_s: float) -> float:
     """Null pressure of a symmetric four-way valve with zero return pressure: p_s / 2 (Pa)."""
@@ -145,26 +142,29 @@ def stroke_failure(solution, params, *, tol: float = 2e-5) -> list[StrokeHit]:
     **Arguments:** an unbatched `Solution` with `status == 3` (others: empty list) and the
     facility `params` (for l_0, l_pm).
     """
-    if int(np.asarray(solution.status)) != _STATUS_STROKE:
+    from ._channels import nearer_end_is_lower, stroke_bounds, stroke_margins
+    from ._status import Status
+
+    if int(np.asarray(solution.status)) != Status.STROKE:
         return []
     t = np.asarray(solution.t, dtype=float)
     valid = np.asarray(solution.valid, dtype=bool)
     l_p = np.asarray(solution.l_p, dtype=float)
     ldot = np.asarray(solution.ldot_p, dtype=float)
     t_end = float(np.asarray(solution.t_end))
-    lo = float(np.asarray(params.actuator.l_0))
-    hi = lo + float(np.asarray(params.actuator.l_pm))
+    lo, hi = stroke_bounds(float(np.asarray(params.actuator.l_0)),
+                           float(np.asarray(params.actuator.l_pm)))
     idx = np.flatnonzero(valid & np.all(np.isfinite(l_p), axis=1))
     if idx.size == 0:
         return []
     k = int(idx[-1])
     length = l_p[k] + ldot[k] * max(t_end - t[k], 0.0)
-    lower, upper = length - lo, hi - length
-    margin = np.minimum(lower, upper)
+    margin = stroke_margins(length, lo, hi)
+    lower = nearer_end_is_lower(length, lo, hi)
     worst = float(margin.min())
     hit = (margin <= max(worst, 0.0) + tol) | (margin < 0.0)
-    return [StrokeHit(int(leg) + 1, "lower" if lower[leg] < upper[leg] else "upper",
-                      lo if lower[leg] < upper[leg] else hi, float(length[leg]), t_end)
+    return [StrokeHit(int(leg) + 1, "lower" if lower[leg] else "upper",
+                      lo if lower[leg] else hi, float(length[leg]), t_end)
             for leg in np.flatnonzero(hit)]  # fmt: skip
 
 

@@ -13,12 +13,12 @@ import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
 from . import _segments
+from ._channels import STATE_CHANNELS, output_channels, state_channels
+from ._channels import stroke_margin as stroke_margin
 from ._commands import AbstractCommand
 from ._equilibrium import NO_EQUILIBRIUM, equilibrium
 from ._errors import SimulationError
 from ._fast_field import from_scaled, scaled_field, state_scale, to_scaled
-from ._kinematics import actuator_frames, leg_commands, leg_vectors, rotation_matrix
-from ._linalg import rows_dot
 from ._options import DEFAULT_MAX_STEPS, UNSET, SolverOptions, resolve_options
 from ._params import Params
 from ._segments import sample_times
@@ -74,28 +74,16 @@ def default_solver() -> diffrax.AbstractSolver:
     return SolverOptions().solver
 
 
-def _outputs(params: Params, command: AbstractCommand, t, y: State):
-    A = rotation_matrix(y.euler)
-    frames = actuator_frames(params, y.r_I, A)
-    ldot_p = rows_dot(frames.J, jnp.concatenate([y.v_T, y.omega]))
-    pose_c, rate_c, acc_c = command.trajectory(t)
-    l_c = leg_commands(params, pose_c, rate_c, acc_c)[0]
-    return frames.l_p, ldot_p, pose_c, l_c
-
-
-def stroke_margin(params: Params, y: State) -> Array:
-    """Smallest distance of any leg to either end of its stroke [l_0, l_0 + l_pm], m
-    (negative when a leg is outside)."""
-    r_s = leg_vectors(params.geometry, y.r_I, rotation_matrix(y.euler))
-    l_p = jnp.sqrt(jnp.sum(r_s**2, axis=-1))
-    act = params.actuator
-    return jnp.min(jnp.minimum(l_p - act.l_0, act.l_0 + act.l_pm - l_p))
+#: the channels a solve computes per sample (`output_channels`), in `Segment.outputs` order;
+#: the others (`STATE_CHANNELS`) the `Solution` takes from the sampled states
+SOLVED_CHANNELS = ("l_p", "ldot_p", "cmd_pose", "l_c")
 
 
 def channels(params, command, t, ys: State, valid):
-    """The `_outputs` channels of sampled states `ys` at times `t`, NaN where not `valid`."""
-    out = jax.vmap(lambda ti, yi: _outputs(params, command, ti, yi))(t, ys)
-    return tuple(jnp.where(valid[:, None], x, jnp.nan) for x in out)
+    """The `SOLVED_CHANNELS` of sampled states `ys` at times `t`, NaN where not `valid`."""
+    out = jax.vmap(lambda ti, yi: output_channels(params, command, ti, yi, SOLVED_CHANNELS))(
+        t, ys)
+    return tuple(jnp.where(valid[:, None], out[c], jnp.nan) for c in SOLVED_CHANNELS)
 
 
 def start_status(params, y0: State, ok) -> Array:
@@ -305,40 +293,23 @@ def host_solution(ts, yh, outputs, valid, status, t_end, stats) -> Solution:
     cuts = np.cumsum([width for _, width, _ in LAYOUT])[:-1]
     parts = dict(zip((name for name, _, _ in LAYOUT), np.split(flat, cuts, axis=-1)))
     shapes = {name: shape for name, _, shape in LAYOUT}
-    ys = State(**{k: _host(x.reshape(flat.shape[:-1] + shapes[k])) for k, x in parts.items()})
-    l_p, ldot_p, cmd_pose, l_c = (_host(x) for x in outputs)
-    return Solution(
-        t=_host(np.broadcast_to(ts, flat.shape[:-1])),
-        pose=_host(np.concatenate([parts["r_I"], parts["euler"]], axis=-1)),
-        cmd_pose=cmd_pose,
-        l_p=l_p,
-        ldot_p=ldot_p,
-        l_c=l_c,
-        p1=ys.p1,
-        p2=ys.p2,
-        dp=_host(parts["p1"] - parts["p2"]),
-        state=ys,
-        valid=_host(valid),
-        status=_host(np.asarray(status, dtype=np.int32)),
-        t_end=_host(np.asarray(t_end, dtype=np.float64)),
-        stats={k: _host(v) for k, v in stats.items()},
-    )
+    ys = State(**{k: x.reshape(flat.shape[:-1] + shapes[k]) for k, x in parts.items()})
+    sol = _solution(np.broadcast_to(ts, flat.shape[:-1]), ys, tuple(map(np.asarray, outputs)),
+                    np.asarray(valid), np.asarray(status, dtype=np.int32),
+                    np.asarray(t_end, dtype=np.float64),
+                    {k: np.asarray(v) for k, v in stats.items()})  # fmt: skip
+    return jax.tree.map(_host, sol)
 
 
 def _solution(ts, ys: State, outputs, valid, status, t_end, stats) -> Solution:
-    """A `Solution` from the sampled states, the `_outputs` channels and the status (shared
-    by `simulate` and `simulate_batch`; fields may carry a leading batch axis)."""
-    l_p, ldot_p, cmd_pose, l_c = outputs
+    """A `Solution` from the sampled states, the `SOLVED_CHANNELS` and the status (shared
+    by `simulate` and `simulate_batch`; fields may carry a leading batch axis; NumPy
+    fields stay NumPy, `host_solution`)."""
+    solved = dict(zip(SOLVED_CHANNELS, outputs, strict=True))
     return Solution(
         t=ts,
-        pose=ys.pose,
-        cmd_pose=cmd_pose,
-        l_p=l_p,
-        ldot_p=ldot_p,
-        l_c=l_c,
-        p1=ys.p1,
-        p2=ys.p2,
-        dp=ys.p1 - ys.p2,
+        **solved,
+        **state_channels(ys, STATE_CHANNELS),
         state=ys,
         valid=valid,
         status=status.astype(jnp.int32),

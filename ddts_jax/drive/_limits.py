@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._channels import nearer_end_is_lower, stroke_bounds, stroke_margins
 from .._commands import AbstractCommand
 from .._errors import InputError
 from .._kinematics import leg_commands
@@ -108,12 +109,12 @@ def command_legs(params: Params, command: AbstractCommand, t: np.ndarray):
 
 
 def _excess_arrays(l, ldot, lddot, dp, lo, hi, limits):
-    """name -> (excess (n, 6), value (n, 6), bound (n, 6)) of each limit given (None skips)."""
+    """name -> (excess (n, 6), value (n, 6), bound (n, 6)) of each limit given (None skips);
+    the stroke's excess is minus the stroke margin inside [lo, hi]."""
     out = {}
     if l is not None:
-        below = lo - l
-        bound = np.where(below > l - hi, lo, hi)
-        excess = np.maximum(below, l - hi)
+        bound = np.where(nearer_end_is_lower(l, lo, hi), lo, hi)
+        excess = -stroke_margins(l, lo, hi)
         out["stroke"] = (np.where(np.isfinite(excess), excess, -np.inf), l, bound)
     if ldot is not None:
         v = np.abs(ldot)
@@ -150,9 +151,8 @@ def _exceeded(arrays: dict) -> np.ndarray:
 
 
 def _bounds(params: Params, limits: DriveLimits) -> tuple[float, float]:
-    lo = float(params.actuator.l_0) + limits.stroke_margin
-    hi = float(params.actuator.l_0 + params.actuator.l_pm) - limits.stroke_margin
-    return lo, hi
+    return stroke_bounds(float(params.actuator.l_0), float(params.actuator.l_pm),
+                         limits.stroke_margin)
 
 
 def kinematic_limits(params: Params, command: AbstractCommand, t: np.ndarray,
@@ -205,15 +205,14 @@ def stroke_leg(params: Params, solution, lo: float | None = None,
     """(leg 1-6, stroke end) of a run that left its stroke: the leg nearest an end at the last
     valid sample (leg 1 when there is none)."""
     if lo is None:
-        lo = float(params.actuator.l_0)
-        hi = lo + float(params.actuator.l_pm)
+        lo, hi = stroke_bounds(float(params.actuator.l_0), float(params.actuator.l_pm))
     ok = np.asarray(solution.valid)
     l_p = np.asarray(solution.l_p)[ok]
     if not l_p.size:
         return 1, lo
     last = l_p[-1]
-    j = int(np.argmin(np.minimum(last - lo, hi - last)))
-    return j + 1, float(lo if last[j] - lo < hi - last[j] else hi)
+    j = int(np.argmin(stroke_margins(last, lo, hi)))
+    return j + 1, float(lo if nearer_end_is_lower(last[j], lo, hi) else hi)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -250,12 +249,11 @@ def margins(params: Params, solution, command: AbstractCommand, t_cmd: np.ndarra
     """The largest value of each limited quantity (for the report), SI units."""
     ok = np.asarray(solution.valid)
     l_p = np.asarray(solution.l_p)[ok]
-    lo = float(params.actuator.l_0)
-    hi = lo + float(params.actuator.l_pm)
+    lo, hi = stroke_bounds(float(params.actuator.l_0), float(params.actuator.l_pm))
     dp = np.asarray(solution.dp)[ok]
     lddot_c = command_legs(params, command, t_cmd)[2]
     return {
-        "min_stroke_margin_m": float(np.min(np.minimum(l_p - lo, hi - l_p))) if l_p.size else float("nan"),
+        "min_stroke_margin_m": float(np.min(stroke_margins(l_p, lo, hi))) if l_p.size else float("nan"),
         "max_leg_velocity_m_s": float(np.max(np.abs(np.asarray(solution.ldot_p)[ok]))) if l_p.size else float("nan"),
         "max_pressure_deviation_Pa": float(np.max(np.abs(dp - dp[:1]))) if dp.size else float("nan"),
         "max_command_acceleration_m_s2": float(np.max(np.abs(lddot_c))),

@@ -4,7 +4,8 @@ depend on its chunk-mates within the tolerance, and the next paragraph holds onl
 accuracy; or, with `accuracy`, one `fixed_step_batch`: fixed Tsit5 steps, the metrics
 accumulated as it steps at the same sample times, from the dense output).
 
-The metrics are computed from the `Solution` channels inside the compiled function, so only
+The metrics (`_metrics`: streaming definitions, folded over the `Solution`'s samples, or
+updated per sample by the fixed-step loop) are computed inside the compiled function, so only
 a (C, n_metrics) array (and the optional, subsampled time histories) leaves it.  A member
 that fails (status != 0) gets NaN metrics and its status; the others are not affected (the
 solve is elementwise across members: their values are bit-for-bit those of a chunk without
@@ -30,6 +31,7 @@ from .._cache import CLI_MIN_COMPILE_TIME_S, enable_compilation_cache
 from .._equilibrium import equilibrium
 from .._errors import ParameterError
 from .._fixed_batch import fixed_step_batch
+from .._metrics import Metric, MetricSet
 from .._options import SolverOptions
 from .._params import params_to_dict, set_value
 from .._schema import check_physical, split_key
@@ -48,11 +50,6 @@ ERROR_ESTIMATE = "max_local_leg_error"
 FALLBACK_CHUNK = 8
 
 
-def status_text(code: int, detail: str = "") -> str:
-    """The `status` column's text of a sample (`Status.text`; docs/sweep.md)."""
-    return Status.text(code, detail)
-
-
 def solver_options(spec: SweepSpec) -> SolverOptions:
     """The solver configuration of a sweep's samples."""
     forward = bool(spec.gradient_names())  # per-sample jacfwd
@@ -60,28 +57,9 @@ def solver_options(spec: SweepSpec) -> SolverOptions:
     return SolverOptions(rtol=spec.rtol, max_steps=spec.max_steps, adjoint=adjoint)
 
 
-def _metrics(spec: SweepSpec, params, sol) -> dict[str, jax.Array]:
-    """The built-in metrics of one (unbatched) `Solution`."""
-    after = (sol.t >= spec.settle - 1e-12) & sol.valid
-    err = jnp.abs(sol.l_p - sol.l_c)
-    w = after[:, None]
-    n_after = jnp.maximum(jnp.sum(after), 1) * 6
-    out = {
-        "max_leg_error": jnp.max(jnp.where(w, err, 0.0)),
-        "rms_leg_error": jnp.sqrt(jnp.sum(jnp.where(w, err, 0.0) ** 2) / n_after),
-    }
-    pose_err = jnp.max(jnp.where(w, jnp.abs(sol.pose - sol.cmd_pose), 0.0), axis=0)
-    for j, name in enumerate(BUILTIN_METRICS[2:8]):
-        out[name] = pose_err[j]
-    v = sol.valid[:, None]
-    out["max_abs_dp"] = jnp.max(jnp.where(v, jnp.abs(sol.dp), 0.0))
-    act = params.actuator
-    margin = jnp.minimum(sol.l_p - act.l_0, act.l_0 + act.l_pm - sol.l_p)
-    out["min_stroke_margin"] = jnp.min(jnp.where(v, margin, jnp.inf))
-    q = sol.state.q_e  # (time, 6, 2)
-    bend2 = jnp.where(sol.valid[:, None], q[..., 0] ** 2 + q[..., 1] ** 2, 0.0)
-    out["max_bending"] = jnp.sqrt(jnp.max(bend2))
-    return out
+def metric_set(spec: SweepSpec) -> MetricSet:
+    """The streaming metrics of a sweep: the built-ins, then the user's `Metric`s."""
+    return MetricSet({k: m for k, m in spec.metrics.items() if isinstance(m, Metric)})
 
 
 def _compile_key(spec: SweepSpec) -> tuple:
@@ -107,6 +85,7 @@ def _chunk_function(spec: SweepSpec):
     if fn is not None:
         return fn
     metric_names = BUILTIN_METRICS + tuple(spec.metrics)
+    streaming = metric_set(spec)
     grad_names = spec.gradient_names()
     keys = spec.keys
     stride = spec.history_stride
@@ -129,9 +108,10 @@ def _chunk_function(spec: SweepSpec):
     options = solver_options(spec)
 
     def metrics_of(p, sol):
-        m = _metrics(spec, p, sol)
+        m = streaming.of_solution(p, sol, spec.settle)
         for name, f in spec.metrics.items():
-            m[name] = jnp.asarray(f(sol), dtype=jnp.float64).reshape(())
+            if not isinstance(f, Metric):  # a function of the Solution
+                m[name] = jnp.asarray(f(sol), dtype=jnp.float64).reshape(())
         return m
 
     def solve(params, command, values):
@@ -193,6 +173,8 @@ def _fixed_step_body(spec: SweepSpec, with_values):
     hist = ts[::stride] if stride else None
     grad_names = spec.gradient_names()
     d = len(spec.keys)
+    streaming = metric_set(spec)  # (the spec refuses functions of a Solution here)
+    names = BUILTIN_METRICS + tuple(spec.metrics)
 
     def solve(params, command, values):
         ps = jax.vmap(with_values, in_axes=(None, 0))(params, values)
@@ -200,7 +182,8 @@ def _fixed_step_body(spec: SweepSpec, with_values):
         y0 = jax.tree.map(lambda x: jnp.where(found.reshape((-1,) + (1,) * (x.ndim - 1)), x,
                                               jnp.nan), y0)  # fmt: skip
         r = fixed_step_batch(ps, command, float(spec.t1), spec.fixed_step, method=FIXED_METHOD,
-                             y0=y0, save_every=None, metrics=True, settle=float(spec.settle),
+                             y0=y0, save_every=None, metrics=streaming,
+                             settle=float(spec.settle),
                              metric_times=ts, save_times=hist,
                              channels=spec.history_channels if stride else ("l_p",))  # fmt: skip
         status = jnp.where(found, r.status, Status.INVALID_PARAMS).astype(jnp.int32)
@@ -218,7 +201,7 @@ def _fixed_step_body(spec: SweepSpec, with_values):
             r, status = solve(params, command, values)
             jac = jnp.zeros((values.shape[0], 0, d))
         ok = status == Status.OK
-        metrics = jnp.stack([r.metrics[k] for k in BUILTIN_METRICS], axis=-1)
+        metrics = jnp.stack([r.metrics[k] for k in names], axis=-1)
         h = float(spec.t1) / r.n_steps
         out = {
             "metrics": jnp.where(ok[:, None], metrics, jnp.nan),
@@ -303,7 +286,7 @@ class ChunkRunner:
             if "solver" in out:  # (the accuracy mode)
                 out["error_estimate"][i] = np.nan
                 out["solver"][i] = "none"
-        out["status_text"] = [status_text(int(c), invalid.get(i, "")) for i, c in
+        out["status_text"] = [Status.text(int(c), invalid.get(i, "")) for i, c in
                               enumerate(codes)]  # fmt: skip
         out["values"] = values
         out["sample"] = np.arange(lo, hi, dtype=np.int64)
@@ -387,7 +370,7 @@ class ChunkRunner:
             "grads": np.full((n, len(self.grad_names), len(spec.keys)), np.nan),
             "n_steps": np.zeros(n, np.int64),
             "t_end": np.full(n, np.nan),
-            "status_text": [status_text(Status.INVALID_PARAMS, invalid[i]) for i in range(n)],
+            "status_text": [Status.text(Status.INVALID_PARAMS, invalid[i]) for i in range(n)],
             "values": values,
             "sample": np.arange(lo, hi, dtype=np.int64),
         }

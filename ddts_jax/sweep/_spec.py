@@ -18,29 +18,23 @@ from typing import Any
 import jax
 import numpy as np
 
-from .._commands import POSE_NAMES, AbstractCommand
+from .._channels import CHANNELS
+from .._commands import AbstractCommand
 from .._errors import InputError
+from .._metrics import BUILTIN_METRICS as BUILTIN_METRICS
+from .._metrics import Metric
 from .._params import Params, get_value, params_to_dict
 from .._schema import split_key
 
 SAMPLERS = ("random", "lhs", "sobol")
 KINDS = ("uniform", "normal", "lognormal", "truncnormal", "grid")
 
-#: the built-in metrics, in column order (float64 columns; `n_steps` is int64).
-BUILTIN_METRICS: tuple[str, ...] = (
-    "max_leg_error",
-    "rms_leg_error",
-    *(f"max_pose_error_{n}" for n in POSE_NAMES),
-    "max_abs_dp",
-    "min_stroke_margin",
-    "max_bending",
-)
+# the built-in metrics, in column order (float64 columns; `n_steps` is int64), are
+# `_metrics.BUILTIN_METRICS` (defined there, once, as streaming metrics)
 #: metrics that are smooth functions of the parameters (`--gradients` differentiates them).
 SMOOTH_METRICS: tuple[str, ...] = ("rms_leg_error",)
 #: channels a time history may hold (six columns each).
-HISTORY_CHANNELS: tuple[str, ...] = (
-    "pose", "cmd_pose", "l_p", "ldot_p", "l_c", "p1", "p2", "dp",
-)  # fmt: skip
+HISTORY_CHANNELS: tuple[str, ...] = CHANNELS
 
 DEFAULT_SETTLE = 1.0  # s
 DEFAULT_RATE = 1000.0  # Hz, the sampling of the metrics
@@ -162,8 +156,10 @@ class SweepSpec:
     - `max_steps`: solver step budget per sample (default 1500 per simulated second + 500).
     - `rtol`: relative tolerance of the adaptive solver (default 1e-6; atol the same).
     - `gradients`: add d(metric)/d(key) for the smooth metrics, by forward-mode autodiff.
-    - `metrics`: user metrics `{name: f(solution) -> scalar}` (jax-traceable, on one
-      unbatched `Solution`); `gradient_metrics` names those to differentiate as well.
+    - `metrics`: user metrics `{name: metric}`, each a streaming `Metric` (init / update
+      per sample / finish: every mode) or a function `f(solution) -> scalar` of one
+      unbatched `Solution` (the adaptive and shared-step modes); jax-traceable
+      (docs/sweep.md, "User metrics").  `gradient_metrics` names those to differentiate.
     - `history_rate`, `history_channels`: keep time histories (`rate` must be a multiple of
       `history_rate`).
     - `accuracy`: None (default) solves each sample with the adaptive solver (`rtol`).  A
@@ -173,7 +169,8 @@ class SweepSpec:
       the default sine command (benchmarks/matched_accuracy.json; no error control for
       other facilities or commands).  The metrics and histories are taken at the same
       times as in the adaptive mode (the solver's dense output).  Not with `shared_step`,
-      `rtol`, `max_steps` (they do not apply) or user `metrics` (docs/sweep.md).
+      `rtol`, `max_steps` (they do not apply) or user metrics that are functions of a
+      `Solution` (write them as a `Metric`; docs/sweep.md).
     """
 
     params: Params
@@ -235,6 +232,10 @@ class SweepSpec:
                                   "shorter settle (0 keeps the whole run) or a longer t1")
         set_("shared_step", bool(self.shared_step))
         set_("metrics", dict(self.metrics))
+        for name, f in self.metrics.items():
+            if not (isinstance(f, Metric) or callable(f)):
+                raise SweepError(argument="metrics", value=name,
+                                 what="must be a Metric or a function of a Solution")
         fixed = self.accuracy is not None
         if fixed:
             self._check_accuracy()
@@ -311,11 +312,14 @@ class SweepSpec:
         if self.max_steps is not None:
             raise SweepError(argument="max_steps", value=self.max_steps,
                              what=why + "; the step count is t1 / step")
-        if self.metrics:
-            raise SweepError(argument="metrics", what="user metrics are not supported with "
-                             "accuracy: they read a Solution time history, which the "
-                             "fixed-step mode does not build (it accumulates the built-in "
-                             "metrics as it steps); use the adaptive solver")  # fmt: skip
+        plain = [name for name, f in self.metrics.items() if not isinstance(f, Metric)]
+        if plain:
+            raise SweepError(argument="metrics", value=", ".join(plain),
+                             what="a function of a Solution is not available with accuracy: "
+                             "the fixed-step mode builds no Solution (it updates its metrics "
+                             "per sample as it steps); write it as a streaming "
+                             "ddts_jax.sweep.Metric (init / update / finish, docs/sweep.md) "
+                             "or use the adaptive solver")  # fmt: skip
 
     def fallback_spec(self) -> SweepSpec:
         """The adaptive definition that redoes the samples the fixed step does not serve
@@ -428,6 +432,8 @@ class SweepSpec:
 
 def _fn_name(item) -> str:
     name, f = item
+    if isinstance(f, Metric):
+        return f"{name}={f.describe()}"
     return f"{name}={getattr(f, '__module__', '?')}.{getattr(f, '__qualname__', repr(f))}"
 
 
