@@ -13,7 +13,9 @@ import pytest
 
 import ddts_jax
 from ddts_jax import Status
-from ddts_jax._fixed_batch import METRIC_NAMES, fixed_step_batch
+from ddts_jax._fixed_batch import fixed_step_batch
+from ddts_jax._metrics import BUILTIN_METRICS as METRIC_NAMES
+from ddts_jax._metrics import MetricSet
 
 STATUS_OK, STATUS_STROKE, STATUS_NONFINITE = Status.OK, Status.STROKE, Status.NONFINITE
 
@@ -79,20 +81,11 @@ def test_metrics_on_the_fly(batch, command):
     np.testing.assert_allclose(m["max_abs_dp"], np.abs(ch["dp"]).max(axis=(1, 2)), rtol=1e-12)
 
 
-def test_metric_names_are_the_sweeps():
-    """The running metrics are the sweep's built-in columns, name by name and in order."""
-    from ddts_jax.sweep import BUILTIN_METRICS
-
-    assert METRIC_NAMES == BUILTIN_METRICS
-
-
 def test_dense_output_metrics_and_channels_at_given_times(batch, command, reference):
     """`metric_times` / `save_times`: Tsit5's dense output between 5 ms steps (2.5 output
     times per step) against the tight reference sampled at the same 2 ms grid: the
-    metrics are the sweep's `_metrics` of those samples (same definitions), to the step's
-    accuracy."""
-    from ddts_jax.sweep import SweepSpec
-    from ddts_jax.sweep._chunk import _metrics
+    metrics are those of the reference's samples (the same streaming definitions, folded
+    over the `Solution`), to the step's accuracy."""
 
     ts = np.asarray(reference.t[0])
     settle = 0.05
@@ -101,9 +94,7 @@ def test_dense_output_metrics_and_channels_at_given_times(batch, command, refere
         metric_times=ts, save_times=ts[::5], channels=("l_p", "ldot_p", "dp")))(batch)
     assert res.n_steps == 40 and np.all(np.asarray(res.status) == STATUS_OK)
     np.testing.assert_array_equal(np.asarray(res.t), ts[::5])
-    spec = SweepSpec(ddts_jax.load_params(), command, T, {"hydraulics.beta_e": "grid:7e8"},
-                     settle=settle, rate=1 / DT)  # fmt: skip
-    expect = jax.vmap(lambda p, s: _metrics(spec, p, s))(batch, reference)
+    expect = jax.vmap(lambda p, s: MetricSet().of_solution(p, s, settle))(batch, reference)
     for name in METRIC_NAMES:
         got, want = np.asarray(res.metrics[name]), np.asarray(expect[name])
         # lengths to the step's error (5.2e-7 m over 10 s, benchmarks/matched_accuracy.json),

@@ -76,7 +76,8 @@ def final_dp(solution):
     ({"accuracy": ACC, "rtol": 1e-7}, "rtol = 1e-07: does not apply with accuracy"),
     ({"accuracy": ACC, "max_steps": 900}, "max_steps = 900: does not apply with accuracy"),
     ({"accuracy": ACC, "metrics": {"final_dp": final_dp}},
-     "user metrics are not supported with accuracy"),
+     "metrics = final_dp: a function of a Solution is not available with accuracy.*"
+     "ddts_jax.sweep.Metric"),
 ])  # fmt: skip
 def test_accuracy_bad_settings_are_refused(params, command, kw, message):
     with pytest.raises(SweepError, match=message):

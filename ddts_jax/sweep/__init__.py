@@ -2,11 +2,14 @@
 
 `SweepSpec` says what is varied and how; `run_sweep(spec, out)` runs it and returns the rows
 (a pyarrow Table); `PartStore` is the folder of finished chunks a sweep resumes from;
-`plot_sweep` (matplotlib, imported on first use) draws the rows.  See docs/sweep.md.
+`plot_sweep` (matplotlib, imported on first use) draws the rows; `Metric` is the streaming
+form of a user metric (init / update per `Sample` / finish: every solver mode).  See
+docs/sweep.md.
 """
 
 import importlib as _importlib
 
+from .._metrics import Metric as Metric, Sample as Sample
 from ._chunk import ChunkRunner as ChunkRunner
 from ._store import PartStore as PartStore
 from ._run import run_sweep as run_sweep, summary as summary
