@@ -12,19 +12,16 @@ field, leg lengths, sweep metrics), no ODE solves.
 
 from __future__ import annotations
 
-import types
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import ddts_jax
+from ddts_jax._metrics import BUILTIN_METRICS, MetricSet
 from ddts_jax._params import set_value
 from ddts_jax._simulate import Solution
 from ddts_jax._state import State
-from ddts_jax.sweep._chunk import _metrics
-from ddts_jax.sweep._spec import BUILTIN_METRICS
 
 B = 16_385  # one past the 16,384 members where jaxlib 0.10.2 goes wrong
 #: members also checked by separate eager calls: the first, some in the middle, the last ones
@@ -84,7 +81,8 @@ def test_actuator_lengths_batch_of_16385(params):
 
 
 def test_sweep_metrics_batch_of_16385(params):
-    """The sweep's built-in metrics (`sweep._chunk._metrics`) of B synthetic solutions."""
+    """The sweep's built-in metrics (`_metrics.MetricSet`, folded over each Solution's
+    samples) of B synthetic solutions."""
     n_t = 8
     rng = np.random.default_rng(11)
     l0 = float(params.actuator.l_0) + 0.5 * float(params.actuator.l_pm)
@@ -102,10 +100,8 @@ def test_sweep_metrics_batch_of_16385(params):
         state=State.from_flat(flat), valid=jnp.asarray(rng.uniform(size=(B, n_t)) < 0.9),
         status=jnp.zeros(B, jnp.int32), t_end=jnp.full(B, 2.0), stats={},
     )  # fmt: skip
-    spec = types.SimpleNamespace(settle=0.5)
-
     def f(sol):
-        m = _metrics(spec, params, sol)
+        m = MetricSet().of_solution(params, sol, 0.5)
         return jnp.stack([m[k] for k in BUILTIN_METRICS])
 
     batched = jax.jit(jax.vmap(f))(sols)

@@ -59,12 +59,14 @@ def test_builtins_of_a_solution_are_the_documented_definitions(params, command, 
     p = short_stroke if failing else params
     sol = ddts_jax.simulate(p, command, T1, rate=RATE, throw=False)
     assert int(sol.status) == (3 if failing else 0)
-    got = jax.jit(lambda p, s: MetricSet().of_solution(p, s, SETTLE))(p, sol)
+    settle = 0.02 if failing else SETTLE  # (the failure comes before SETTLE)
+    assert float(sol.t_end) > settle + 0.02
+    got = jax.jit(lambda p, s: MetricSet().of_solution(p, s, settle))(p, sol)
     ch = {c: np.asarray(getattr(sol, c)) for c in CHANNELS}
     want = numpy_builtins(np.asarray(sol.t), np.asarray(sol.valid), ch,
                           np.asarray(sol.state.q_e), float(p.actuator.l_0),
-                          float(p.actuator.l_pm), SETTLE)  # fmt: skip
-    assert tuple(got) == BUILTIN_METRICS and set(want) == set(BUILTIN_METRICS)
+                          float(p.actuator.l_pm), settle)  # fmt: skip
+    assert set(got) == set(want) == set(BUILTIN_METRICS) == set(MetricSet().names)
     for name in BUILTIN_METRICS:  # a sequential fold against NumPy's sums: round-off only
         np.testing.assert_allclose(float(got[name]), want[name], rtol=1e-13, err_msg=name)
 
@@ -174,7 +176,7 @@ def test_user_metric_gives_the_same_values_in_every_sweep_mode(params, command):
 
 
 def test_plain_function_metric_with_accuracy_names_the_streaming_form(params, command):
-    with pytest.raises(SweepError, match=r"metrics = f: a function of a Solution .*"
+    with pytest.raises(SweepError, match=r"metrics = 'f': a function of a Solution .*"
                                          r"ddts_jax.sweep.Metric"):
         make_spec(params, command, {"f": mean_error_of_solution}, accuracy=ACC)
     with pytest.raises(SweepError, match="must be a Metric or a function"):

@@ -76,7 +76,7 @@ def final_dp(solution):
     ({"accuracy": ACC, "rtol": 1e-7}, "rtol = 1e-07: does not apply with accuracy"),
     ({"accuracy": ACC, "max_steps": 900}, "max_steps = 900: does not apply with accuracy"),
     ({"accuracy": ACC, "metrics": {"final_dp": final_dp}},
-     "metrics = final_dp: a function of a Solution is not available with accuracy.*"
+     "metrics = 'final_dp': a function of a Solution is not available with accuracy.*"
      "ddts_jax.sweep.Metric"),
 ])  # fmt: skip
 def test_accuracy_bad_settings_are_refused(params, command, kw, message):

@@ -13,6 +13,7 @@ import diffrax, optimistix as optx
 import ddts_jax as d
 import ddts_jax._simulate as dsim
 from ddts_jax._fast_field import scaled_field, to_scaled, from_scaled
+from ddts_jax._channels import output_channels
 
 mode = sys.argv[1]
 T = float(sys.argv[2]) if len(sys.argv) > 2 else 0.3
@@ -59,8 +60,8 @@ def own_solve(q):
     
     ys = from_scaled(sol.ys)
     jax.debug.callback(lambda n: print('num_steps', int(n), flush=True), sol.stats['num_steps'])
-    out = jax.vmap(lambda ti, yi: dsim._outputs(q, c, ti, yi))(ts, ys)
-    l_p, _, _, l_c = out
+    out = jax.vmap(lambda ti, yi: output_channels(q, c, ti, yi, ("l_p", "l_c")))(ts, ys)
+    l_p, l_c = out["l_p"], out["l_c"]
     return jnp.mean((l_p - l_c) ** 2)
 
 def loss_x(x):
