@@ -11,6 +11,7 @@ import importlib as _importlib
 
 from .._metrics import Metric as Metric, Sample as Sample
 from ._chunk import ChunkRunner as ChunkRunner
+from ._margin_metrics import MARGIN_METRICS as MARGIN_METRICS
 from ._store import PartStore as PartStore
 from ._run import run_sweep as run_sweep, summary as summary
 from ._spec import (
