@@ -233,5 +233,7 @@ class MetricSet:
             t, v, y, ch = x
             return self.update(carry, Sample(t, v, params, y, ch, settle)), None
 
-        carry, _ = jax.lax.scan(body, self.init(), xs)
+        # unrolled by 4: the loop's per-iteration overhead, not the metrics, set its cost
+        # (benchmarks/metrics_fold.json)
+        carry, _ = jax.lax.scan(body, self.init(), xs, unroll=4)
         return self.finish(carry)
