@@ -30,7 +30,6 @@ from .._params import Params, set_value, validate_params
 from .._status import Status
 from ._logs import Log
 from ._loss import (
-    Problem,
     build_problem,
     dvalue_dtheta,
     from_theta,
@@ -38,6 +37,7 @@ from ._loss import (
     residuals_and_jacobian,
     residuals_jacobian_status,
     to_theta,
+    values_text,
 )
 from ._report import rms_by_group as _rms
 from ._uncertainty import (
@@ -318,17 +318,6 @@ def identify(
         optimizer=optimizer, info=info, stopped=extra["stopped"],
         rejected_steps=extra["rejected_steps"],
     )  # fmt: skip
-
-
-def values_text(problem: Problem, theta) -> str:
-    """The parameter values at `theta`, by key with units, for progress lines:
-    `hydraulics.beta_e = 7.00123e+08 Pa, friction.B_p = 2000.00 N s/m` (6 significant
-    digits; the optimiser's log-space theta is not shown)."""
-    from .._units import format_value, param_unit
-
-    values = np.asarray(from_theta(problem, jnp.asarray(theta)))
-    return ", ".join(f"{k} = {format_value(v, param_unit(k), 6)}"
-                     for k, v in zip(problem.keys, values))  # fmt: skip
 
 
 _RENAMED = {
