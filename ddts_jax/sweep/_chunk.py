@@ -40,15 +40,13 @@ from .._simulate import simulate
 from .._status import Status
 from ._export import maybe_exported
 from ._margin_metrics import chunk_margins, margin_columns
-from ._spec import BUILTIN_METRICS, FIXED_METHOD, SweepSpec
+from ._spec import BUILTIN_METRICS, FALLBACK_CHUNK, FIXED_METHOD, SweepSpec
 
 #: the fixed-step error estimate a sweep row carries (`error_estimate`, m): the largest
 #: leg-length change that one step's embedded local error estimate makes
 #: (`_fixed_batch.ERROR_NAMES`); a sample whose estimate exceeds the accuracy asked for, or
 #: whose state turned non-finite, is redone with the adaptive solver (docs/sweep.md)
 ERROR_ESTIMATE = "max_local_leg_error"
-#: samples per call of the adaptive solver that redoes them (at most the sweep's chunk)
-FALLBACK_CHUNK = 8
 
 
 def solver_options(spec: SweepSpec) -> SolverOptions:

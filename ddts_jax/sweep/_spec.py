@@ -45,6 +45,9 @@ DEFAULT_RTOL = 1e-6
 DEFAULT_ACCURACY_CHUNK = 128
 #: the integrator of the fixed-step mode (`accuracy`): its step table and dense output
 FIXED_METHOD = "tsit5"
+#: samples per call of the adaptive solver that redoes the fixed-step samples it does not
+#: serve (at most the sweep's chunk; `_chunk.py`)
+FALLBACK_CHUNK = 8
 
 
 class SweepError(InputError):
@@ -339,7 +342,6 @@ class SweepSpec:
         its defaults (rtol `DEFAULT_RTOL`: 1.4e-8 m leg-length error over 10 s on the
         reference case, benchmarks/matched_accuracy.json, `diffrax_tsit5_I_rtol1e-6`,
         below every accuracy of the step table) in chunks of at most `FALLBACK_CHUNK`."""
-        from ._chunk import FALLBACK_CHUNK
 
         if self.accuracy is None:
             raise ValueError("fallback_spec belongs to the accuracy (fixed-step) mode")
