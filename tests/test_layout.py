@@ -179,10 +179,6 @@ def test_no_script_in_an_import_cycle_even_through_imports_in_functions():
     assert cycles == [], _cycle_message(cycles)
 
 
-@pytest.mark.xfail(strict=False, reason="imports in functions close four cycles in ddts_jax "
-                   "(_commands <-> _signals, drive._iterate <-> drive._rig, identify._adam <-> "
-                   "identify._fit, sweep._chunk <-> sweep._spec); issue 22, the package's "
-                   "layout is reworked on other branches")  # fmt: skip
 def test_no_package_module_in_an_import_cycle_even_through_imports_in_functions():
     cycles = _cycles(_import_graph(_modules(dirs=("ddts_jax",)), functions=True))
     assert cycles == [], _cycle_message(cycles)

@@ -47,15 +47,16 @@ def margin_columns(spec) -> tuple[str, ...]:
     return MARGIN_METRICS if getattr(spec, "margins", False) else ()
 
 
-def check_available() -> None:
-    """Raise `SweepError` (one line, exit 2 in the CLI) when python-control is missing."""
+def missing_package() -> str | None:
+    """The one-line reason the margins cannot be computed (python-control missing), or
+    None; `SweepSpec` raises it as a `SweepError` (exit 2 in the CLI) before any work."""
     from ..analysis._margins import _need_control
-    from ._spec import SweepError
 
     try:
         _need_control()
     except ImportError as err:
-        raise SweepError(argument="margins", value=True, what=str(err)) from None
+        return str(err)
+    return None
 
 
 def reduce_margins(rows) -> np.ndarray:

@@ -266,9 +266,11 @@ class SweepSpec:
                                  what="must be a number between 0 and 1")
         set_("margins", bool(self.margins))
         if self.margins:
-            from ._margin_metrics import check_available
+            from ._margin_metrics import missing_package
 
-            check_available()  # python-control: a one-line error before any work
+            missing = missing_package()  # python-control: a one-line error before any work
+            if missing is not None:
+                raise SweepError(argument="margins", value=True, what=missing)
         from ._margin_metrics import MARGIN_METRICS
 
         clash = set(self.metrics) & set(BUILTIN_METRICS + MARGIN_METRICS
