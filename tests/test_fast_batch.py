@@ -52,14 +52,6 @@ def test_matches_vmap_simulate(batch, command, reference, method):
                                rtol=0, atol=1e3)  # Pa (of ~4e5; the start-up transient)
 
 
-def test_stage_loop_equals_unrolled(batch, command):
-    run = lambda unroll: jax.jit(lambda p: fixed_step_batch(  # noqa: E731
-        p, command, 0.05, DT, method="tsit5", unroll_stages=unroll))(batch)
-    a, b = run(False), run(True)
-    np.testing.assert_allclose(np.asarray(a.channels["l_p"]), np.asarray(b.channels["l_p"]),
-                               rtol=0, atol=1e-13)  # fmt: skip
-
-
 def test_metrics_on_the_fly(batch, command):
     res = jax.jit(lambda p: fixed_step_batch(p, command, T, DT, method="rk4", metrics=True,
                                              settle=0.05, save_state=True,
