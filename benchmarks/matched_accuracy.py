@@ -110,14 +110,20 @@ def log(msg: str) -> None:
 # ================================================================= worker side (JAX)
 
 
+#: (pcoeff, icoeff) of diffrax's PIDController (both divided by the solver's order + 1)
+PI_COEFFS = {
+    "I": (0.0, 1.0),  # diffrax's default
+    "hairer": (0.4, 0.3),  # Hairer & Wanner, as recommended in diffrax's docs
+    "H211PI": (-1.0 / 6.0, 1.0 / 3.0),  # Soederlind's H211PI (b1 = b2 = 1/6)
+}
+
+
 def _controller_patch(kind):
     """A context in which diffrax.PIDController(...) gets the PI coefficients of `kind`
     (used while tracing simulate / simulate_batch, which build their own controller)."""
     import contextlib
 
     import diffrax
-
-    from ddts_jax._controller import PI_COEFFS
 
     @contextlib.contextmanager
     def ctx():

@@ -1,0 +1,210 @@
+"""A/B of how `fixed_step_batch` combines a Runge-Kutta step's stages (issue 21 "an
+integrator step with no overhead", issue 22 item 1): three implementations of the same step
+(the same diffrax Tsit5 tableau, results equal to rounding):
+
+- ``sums``: `ddts_jax._rk.rk_step` (the library's): running stage sums by fused
+  multiply-adds into a shift register of pending stage inputs, no dynamically indexed
+  stage buffer, no tensordot;
+- ``buffer``: the stage derivatives in an (S, B, 90) buffer, each stage input a tensordot of
+  a tableau row with it (the code before `_rk.py`);
+- ``diffrax``: diffrax's own `Tsit5().step` in the scan (FSAL state passed in).
+
+Each (variant, XLA flags) pair runs in a fresh process pinned to one core (`claim_core`,
+else the core by position), with `own_process_environment(flags)`: flags `base` =
+`WORKER_XLA_FLAGS`, `single_kernel` = `WORKER_XLA_FLAGS SINGLE_KERNEL_LOOPS` (the project's
+flags first).  Per process and B: the compile time of the program (`lower().compile()`), and
+the wall of one compiled call of `fixed_step_batch(..., save_every=None)` over 10 s of the
+reference facility under the default sine command (B members, beta_e spread +-5 %) at
+dt = step_for_accuracy(1e-6), as microseconds per member-step.  Variants interleaved,
+`--rounds` rounds, medians; the load average before and after each process.
+
+    python benchmarks/stepper_ab.py [--rounds 2] [--B 128,512] [--t1 10] [--out FILE]
+
+Writes benchmarks/stepper_ab.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+VARIANTS = ("sums", "buffer", "diffrax")
+
+
+# ------------------------------------------------------------------ the alternative steps
+def buffer_step(solver, f, t, h, y0, f0, theta=None):
+    """`rk_step`'s contract with a stage buffer and tensordot (the pre-`_rk.py` form)."""
+    import jax
+    import jax.numpy as jnp
+
+    from ddts_jax._rk import Step, dense_weights, stage_table
+
+    tab = stage_table(solver)
+    A_, c_, e_ = jnp.asarray(tab.a), jnp.asarray(tab.c), jnp.asarray(tab.e)
+
+    def stage(i, carry):
+        ks, _ = carry
+        z = y0 + h * jnp.tensordot(A_[i], ks, axes=1)
+        return ks.at[i].set(f(t + c_[i] * h, z)), z
+
+    ks0 = jnp.zeros((tab.S,) + y0.shape, y0.dtype).at[0].set(f0)
+    ks, y1 = jax.lax.fori_loop(1, tab.S, stage, (ks0, y0))  # y1: the last stage's input
+    yth = None
+    if theta is not None:
+        yth = y0[None] + h * jnp.einsum("mi,i...->m...", dense_weights(solver, theta), ks)
+    return Step(y1, h * jnp.tensordot(e_, ks, axes=1), ks[-1], yth)
+
+
+def diffrax_step(solver, f, t, h, y0, f0, theta=None):
+    """`rk_step`'s contract by diffrax's own `solver.step` (FSAL state (False, f0))."""
+    import diffrax
+    import jax
+    import jax.numpy as jnp
+
+    from ddts_jax._rk import Step
+
+    term = diffrax.ODETerm(lambda tt, y, args: f(tt, y))
+    y1, y_err, dense, (_, f1), _ = solver.step(term, t, t + h, y0, None,
+                                               (jnp.asarray(False), f0), made_jump=False)
+    yth = None
+    if theta is not None:
+        interp = solver.interpolation_cls(t0=t, t1=t + h, **dense)
+        yth = jax.vmap(interp.evaluate)(t + jnp.asarray(theta) * h)
+    return Step(y1, y_err, f1, yth)
+
+
+# ------------------------------------------------------------------ child process
+def child(variant: str, Bs: list[int], t1: float, core: int) -> dict:
+    from ddts_jax._workers import available_cores, claim_core, pin_to_core
+
+    claimed = claim_core(available_cores() or [core], core)
+    pinned = pin_to_core(claimed if claimed is not None else core)
+    import jax
+    import jax.numpy as jnp
+
+    import ddts_jax as d
+    import ddts_jax._fixed_batch as fb
+
+    if variant != "sums":  # this process only (a benchmark's own process)
+        fb.rk_step = {"buffer": buffer_step, "diffrax": diffrax_step}[variant]
+    p, c = d.load_params(), d.load_command()
+    dt = d.step_for_accuracy(1e-6)
+    out = {"variant": variant, "core": claimed if claimed is not None else core,
+           "claimed": claimed is not None, "pinned": pinned, "dt": dt, "t1": t1,
+           "xla_flags": os.environ.get("XLA_FLAGS", ""), "B": {}}  # fmt: skip
+    for B in Bs:
+        beta = jnp.linspace(0.95, 1.05, B) * float(d.get_value(p, "hydraulics.beta_e"))
+        pb = jax.vmap(lambda b: d.set_value(p, "hydraulics.beta_e", b))(beta)
+
+        def run(pb):
+            r = fb.fixed_step_batch(pb, c, t1, dt, save_every=None)
+            return r.y_end.to_flat(), r.status
+
+        t = time.perf_counter()
+        lowered = jax.jit(run).lower(pb)
+        t_lower = time.perf_counter() - t
+        t = time.perf_counter()
+        compiled = lowered.compile()
+        t_compile = time.perf_counter() - t
+        text = compiled.as_text() or ""
+        t = time.perf_counter()
+        y, status = jax.block_until_ready(compiled(pb))
+        wall = time.perf_counter() - t
+        n = max(1, int(math.ceil(t1 / dt - 1e-9)))  # as fixed_step_batch (save_every=None)
+        out["B"][str(B)] = {
+            "lower_s": t_lower, "compile_s": t_compile, "wall_s": wall, "n_steps": n,
+            "us_per_member_step": wall / (B * n) * 1e6,
+            "small_call_in_compiled_text": "small_call" in text,
+            "status_ok": bool(jnp.all(status == 0)),
+            "y_end_checksum": [float(x) for x in jnp.sum(y, axis=0)[:8]],
+            "y_end_first": [float(x) for x in y[0]],
+        }  # fmt: skip
+    return out
+
+
+# ------------------------------------------------------------------ parent
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--B", default="128,512")
+    ap.add_argument("--t1", type=float, default=10.0)
+    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--out", type=Path, default=HERE / "stepper_ab.json")
+    ap.add_argument("--child", nargs=2, metavar=("VARIANT", "CORE"), help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    sys.path.insert(0, str(HERE.parent))
+    Bs = [int(x) for x in a.B.split(",")]
+    if a.child:
+        print("RESULT " + json.dumps(child(a.child[0], Bs, a.t1, int(a.child[1]))), flush=True)
+        return
+    from ddts_jax._workers import SINGLE_KERNEL_LOOPS, WORKER_XLA_FLAGS, own_process_environment
+
+    flag_sets = {"base": WORKER_XLA_FLAGS,
+                 "single_kernel": f"{WORKER_XLA_FLAGS} {SINGLE_KERNEL_LOOPS}"}  # fmt: skip
+    variants = a.variants.split(",")
+    runs, k = [], 0
+    started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    for rnd in range(a.rounds):
+        order = variants if rnd % 2 == 0 else variants[::-1]  # interleaved, alternating
+        for v in order:
+            for fname, flags in flag_sets.items():
+                env = {**os.environ, **own_process_environment(flags)}
+                env["PYTHONPATH"] = str(HERE.parent) + os.pathsep + env.get("PYTHONPATH", "")
+                load0 = os.getloadavg()
+                t = time.perf_counter()
+                cmd = [sys.executable, __file__, "--B", a.B, "--t1", str(a.t1),
+                       "--child", v, str(k % max(1, len(os.sched_getaffinity(0))))]  # fmt: skip
+                proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+                k += 1
+                line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")]
+                if proc.returncode or not line:
+                    print(proc.stderr[-3000:], file=sys.stderr)
+                    raise SystemExit(f"child {v} {fname} failed (rc {proc.returncode})")
+                r = json.loads(line[0][7:])
+                r.update(round=rnd, flags=fname, load_before=load0, load_after=os.getloadavg(),
+                         process_wall_s=time.perf_counter() - t)  # fmt: skip
+                runs.append(r)
+                for B, row in r["B"].items():
+                    print(f"round {rnd} {v:8s} {fname:14s} B={B:4s} "
+                          f"{row['us_per_member_step']:7.3f} us/member-step  compile "
+                          f"{row['compile_s']:6.1f} s  small_call "
+                          f"{row['small_call_in_compiled_text']}"
+                          f"  load {load0[0]:.1f}", flush=True)  # fmt: skip
+    summary = {}
+    ref = {B: runs[0]["B"][B]["y_end_first"] for B in runs[0]["B"]}
+    for v in variants:
+        for fname in flag_sets:
+            rows = [r for r in runs if r["variant"] == v and r["flags"] == fname]
+            for B in rows[0]["B"]:
+                us = [r["B"][B]["us_per_member_step"] for r in rows]
+                comp = [r["B"][B]["compile_s"] for r in rows]
+                dev = max(max(abs(x - y) / max(abs(y), 1e-300) for x, y in
+                              zip(r["B"][B]["y_end_first"], ref[B], strict=True)
+                              if abs(y) > 1e-8) for r in rows)  # fmt: skip
+                summary[f"{v}/{fname}/B{B}"] = {
+                    "us_per_member_step_median": statistics.median(us),
+                    "us_per_member_step": us,
+                    "compile_s_median": statistics.median(comp), "compile_s": comp,
+                    "max_rel_dev_y_end_vs_first_run": dev,
+                }  # fmt: skip
+    for key, row in summary.items():
+        base = summary.get("sums/" + key.split("/", 1)[1])
+        row["x_sums"] = row["us_per_member_step_median"] / base["us_per_member_step_median"]
+    res = {"started": started, "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+           "cores": len(os.sched_getaffinity(0)), "rounds": a.rounds, "B": Bs, "t1": a.t1,
+           "flag_sets": flag_sets, "summary": summary, "runs": runs}  # fmt: skip
+    a.out.write_text(json.dumps(res, indent=1))
+    print(json.dumps(summary, indent=1))
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
