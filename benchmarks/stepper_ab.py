@@ -10,7 +10,8 @@ integrator step with no overhead", issue 22 item 1): three implementations of th
 - ``diffrax``: diffrax's own `Tsit5().step` in the scan (FSAL state passed in).
 
 Each (variant, XLA flags) pair runs in a fresh process pinned to one core (`claim_core`,
-else the core by position), with `own_process_environment(flags)`: flags `base` =
+else the core by position; `--parallel` such processes at once, each on a core of its own),
+with `own_process_environment(flags)`: flags `base` =
 `WORKER_XLA_FLAGS`, `single_kernel` = `WORKER_XLA_FLAGS SINGLE_KERNEL_LOOPS` (the project's
 flags first).  Per process and B: the compile time of the program (`lower().compile()`), and
 the wall of one compiled call of `fixed_step_batch(..., save_every=None)` over 10 s of the
@@ -18,7 +19,8 @@ reference facility under the default sine command (B members, beta_e spread +-5 
 dt = step_for_accuracy(1e-6), as microseconds per member-step.  Variants interleaved,
 `--rounds` rounds, medians; the load average before and after each process.
 
-    python benchmarks/stepper_ab.py [--rounds 2] [--B 128,512] [--t1 10] [--out FILE]
+    python benchmarks/stepper_ab.py [--rounds 2] [--B 128,512] [--t1 10] [--parallel 2]
+        [--variants sums,buffer,diffrax] [--out FILE]
 
 Writes benchmarks/stepper_ab.json.
 """
@@ -137,6 +139,7 @@ def main() -> None:
     ap.add_argument("--B", default="128,512")
     ap.add_argument("--t1", type=float, default=10.0)
     ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--parallel", type=int, default=2, help="children at once (one per core)")
     ap.add_argument("--out", type=Path, default=HERE / "stepper_ab.json")
     ap.add_argument("--child", nargs=2, metavar=("VARIANT", "CORE"), help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -150,40 +153,65 @@ def main() -> None:
     flag_sets = {"base": WORKER_XLA_FLAGS,
                  "single_kernel": f"{WORKER_XLA_FLAGS} {SINGLE_KERNEL_LOOPS}"}  # fmt: skip
     variants = a.variants.split(",")
-    runs, k = [], 0
-    started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    cores = sorted(os.sched_getaffinity(0))
+    jobs = []  # interleaved: variants alternate within a round, the order flips each round
     for rnd in range(a.rounds):
-        order = variants if rnd % 2 == 0 else variants[::-1]  # interleaved, alternating
-        for v in order:
-            for fname, flags in flag_sets.items():
-                env = {**os.environ, **own_process_environment(flags)}
-                env["PYTHONPATH"] = str(HERE.parent) + os.pathsep + env.get("PYTHONPATH", "")
-                load0 = os.getloadavg()
-                t = time.perf_counter()
-                cmd = [sys.executable, __file__, "--B", a.B, "--t1", str(a.t1),
-                       "--child", v, str(k % max(1, len(os.sched_getaffinity(0))))]  # fmt: skip
-                proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
-                k += 1
-                line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")]
-                if proc.returncode or not line:
-                    print(proc.stderr[-3000:], file=sys.stderr)
-                    raise SystemExit(f"child {v} {fname} failed (rc {proc.returncode})")
-                r = json.loads(line[0][7:])
-                r.update(round=rnd, flags=fname, load_before=load0, load_after=os.getloadavg(),
-                         process_wall_s=time.perf_counter() - t)  # fmt: skip
-                runs.append(r)
-                for B, row in r["B"].items():
-                    print(f"round {rnd} {v:8s} {fname:14s} B={B:4s} "
-                          f"{row['us_per_member_step']:7.3f} us/member-step  compile "
-                          f"{row['compile_s']:6.1f} s  small_call "
-                          f"{row['small_call_in_compiled_text']}"
-                          f"  load {load0[0]:.1f}", flush=True)  # fmt: skip
+        order = [(v, fl) for v in variants for fl in flag_sets]
+        jobs += [(rnd, v, fl) for v, fl in (order if rnd % 2 == 0 else order[::-1])]
+    runs, failures = [], []
+    started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+    def launch(job, core):
+        rnd, v, fname = job
+        env = {**os.environ, **own_process_environment(flag_sets[fname])}
+        env["PYTHONPATH"] = str(HERE.parent) + os.pathsep + env.get("PYTHONPATH", "")
+        cmd = [sys.executable, __file__, "--B", a.B, "--t1", str(a.t1), "--child", v, str(core)]
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)  # fmt: skip
+        return proc, job, os.getloadavg(), time.perf_counter()
+
+    def finish(item):
+        proc, (rnd, v, fname), load0, t, _ = item
+        stdout, stderr = proc.communicate()
+        line = [x for x in stdout.splitlines() if x.startswith("RESULT ")]
+        if proc.returncode or not line:
+            failures.append({"round": rnd, "variant": v, "flags": fname,
+                             "rc": proc.returncode, "stderr_tail": stderr[-2000:]})  # fmt: skip
+            print(f"round {rnd} {v} {fname} FAILED rc {proc.returncode}\n{stderr[-2000:]}",
+                  flush=True)  # fmt: skip
+            return
+        r = json.loads(line[0][7:])
+        r.update(round=rnd, flags=fname, load_before=load0, load_after=os.getloadavg(),
+                 process_wall_s=time.perf_counter() - t)  # fmt: skip
+        runs.append(r)
+        for B, row in r["B"].items():
+            print(f"round {rnd} {v:8s} {fname:14s} B={B:4s} "
+                  f"{row['us_per_member_step']:7.3f} us/member-step  compile "
+                  f"{row['compile_s']:6.1f} s  small_call "
+                  f"{row['small_call_in_compiled_text']}  load {load0[0]:.1f}", flush=True)
+
+    # `--parallel` children at once, each pinned to a core of its own
+    running = []
+    for job in jobs:
+        while len(running) >= min(a.parallel, len(cores)):
+            done = [x for x in running if x[0].poll() is not None]
+            if not done:
+                time.sleep(0.5)
+                continue
+            for x in done:
+                running.remove(x)
+                finish(x)
+        busy = {x[4] for x in running}
+        core = next(c for c in cores if c not in busy)
+        running.append((*launch(job, core), core))
+    for x in running:
+        finish(x)
     summary = {}
-    ref = {B: runs[0]["B"][B]["y_end_first"] for B in runs[0]["B"]}
+    ref = {B: runs[0]["B"][B]["y_end_first"] for B in runs[0]["B"]} if runs else {}
     for v in variants:
         for fname in flag_sets:
             rows = [r for r in runs if r["variant"] == v and r["flags"] == fname]
-            for B in rows[0]["B"]:
+            for B in (rows[0]["B"] if rows else ()):
                 us = [r["B"][B]["us_per_member_step"] for r in rows]
                 comp = [r["B"][B]["compile_s"] for r in rows]
                 dev = max(max(abs(x - y) / max(abs(y), 1e-300) for x, y in
@@ -197,10 +225,12 @@ def main() -> None:
                 }  # fmt: skip
     for key, row in summary.items():
         base = summary.get("sums/" + key.split("/", 1)[1])
-        row["x_sums"] = row["us_per_member_step_median"] / base["us_per_member_step_median"]
+        if base:
+            row["x_sums"] = row["us_per_member_step_median"] / base["us_per_member_step_median"]
     res = {"started": started, "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
            "cores": len(os.sched_getaffinity(0)), "rounds": a.rounds, "B": Bs, "t1": a.t1,
-           "flag_sets": flag_sets, "summary": summary, "runs": runs}  # fmt: skip
+           "parallel": a.parallel, "flag_sets": flag_sets, "summary": summary,
+           "failures": failures, "runs": runs}  # fmt: skip
     a.out.write_text(json.dumps(res, indent=1))
     print(json.dumps(summary, indent=1))
     print(f"wrote {a.out}")
