@@ -209,3 +209,9 @@ def test_error_estimate_is_diffrax_tsit5_embedded_error(batch, command):
     np.testing.assert_allclose(res.error["max_local_leg_error"], leg, rtol=1e-6, atol=1e-15)
     # one step: the sum over steps is that step's value
     np.testing.assert_array_equal(res.error["leg_error"], res.error["max_local_leg_error"])
+    # the plain path (outputs at step ends) forms the same estimate with error=True
+    plain = jax.jit(lambda p: fixed_step_batch(p, command, h, h, method="tsit5",
+                                               error=True))(batch)  # fmt: skip
+    assert set(plain.error) == set(ERROR_NAMES)
+    np.testing.assert_allclose(plain.error["max_local_error"], rms, rtol=1e-9)
+    np.testing.assert_allclose(plain.error["max_local_leg_error"], leg, rtol=1e-6, atol=1e-15)
