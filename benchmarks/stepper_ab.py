@@ -31,6 +31,7 @@ import argparse
 import json
 import math
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -133,6 +134,56 @@ def child(variant: str, Bs: list[int], t1: float, core: int) -> dict:
 
 
 # ------------------------------------------------------------------ parent
+def summarize(runs: list[dict], variants, flag_sets) -> dict:
+    """Medians over rounds per (variant, flags, B), the ratio to ``sums`` and, where the
+    runs carry the final states, their largest relative difference from the first run's."""
+    summary = {}
+    first = runs[0]["B"] if runs else {}
+    for v in variants:
+        for fname in flag_sets:
+            rows = [r for r in runs if r["variant"] == v and r["flags"] == fname]
+            for B in (rows[0]["B"] if rows else ()):
+                us = [r["B"][B]["us_per_member_step"] for r in rows]
+                comp = [r["B"][B]["compile_s"] for r in rows]
+                row = {"us_per_member_step_median": statistics.median(us),
+                       "us_per_member_step": us,
+                       "compile_s_median": statistics.median(comp), "compile_s": comp,
+                       "small_call_in_compiled_text": [r["B"][B]["small_call_in_compiled_text"]
+                                                       for r in rows]}  # fmt: skip
+                if all("y_end_first" in r["B"][B] for r in rows) and "y_end_first" in first[B]:
+                    ref = first[B]["y_end_first"]
+                    row["max_rel_dev_y_end_vs_first_run"] = max(
+                        max(abs(x - y) / abs(y) for x, y in
+                            zip(r["B"][B]["y_end_first"], ref, strict=True) if abs(y) > 1e-8)
+                        for r in rows)  # fmt: skip
+                summary[f"{v}/{fname}/B{B}"] = row
+    for key, row in summary.items():
+        base = summary.get("sums/" + key.split("/", 1)[1])
+        if base:
+            row["x_sums"] = row["us_per_member_step_median"] / base["us_per_member_step_median"]
+    return summary
+
+
+LINE = re.compile(r"round (\d+) (\w+)\s+(\w+)\s+B=(\d+)\s+([\d.]+) us/member-step\s+compile\s+"
+                  r"([\d.]+) s\s+small_call (\w+)\s+load ([\d.]+)")  # fmt: skip
+
+
+def runs_from_log(text: str) -> list[dict]:
+    """The runs of a parent's printed log: its ``CHILD`` lines (the children's full
+    results) where present, else its per-run lines (the figures the summary needs)."""
+    full = [json.loads(x[6:]) for x in text.splitlines() if x.startswith("CHILD ")]
+    if full:
+        return full
+    runs: dict[tuple, dict] = {}
+    for m in LINE.finditer(text):
+        rnd, v, fl, B, us, comp, sc, load = m.groups()
+        r = runs.setdefault((int(rnd), v, fl), {"round": int(rnd), "variant": v, "flags": fl,
+                                                "load_before": [float(load)], "B": {}})
+        r["B"][B] = {"us_per_member_step": float(us), "compile_s": float(comp),
+                     "small_call_in_compiled_text": sc == "True"}  # fmt: skip
+    return list(runs.values())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=2)
@@ -141,6 +192,7 @@ def main() -> None:
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--parallel", type=int, default=2, help="children at once (one per core)")
     ap.add_argument("--out", type=Path, default=HERE / "stepper_ab.json")
+    ap.add_argument("--from-log", type=Path, help="rebuild the JSON from a parent's log")
     ap.add_argument("--child", nargs=2, metavar=("VARIANT", "CORE"), help=argparse.SUPPRESS)
     a = ap.parse_args()
     sys.path.insert(0, str(HERE.parent))
@@ -153,6 +205,14 @@ def main() -> None:
     flag_sets = {"base": WORKER_XLA_FLAGS,
                  "single_kernel": f"{WORKER_XLA_FLAGS} {SINGLE_KERNEL_LOOPS}"}  # fmt: skip
     variants = a.variants.split(",")
+    if a.from_log:  # a run whose parent did not get to write its JSON (stopped)
+        runs = runs_from_log(a.from_log.read_text())
+        res = {"source": f"log {a.from_log.name} (runs completed)", "B": Bs, "t1": a.t1,
+               "rounds_completed": sorted({r["round"] for r in runs}), "flag_sets": flag_sets,
+               "summary": summarize(runs, variants, flag_sets), "runs": runs}  # fmt: skip
+        a.out.write_text(json.dumps(res, indent=1))
+        print(json.dumps(res["summary"], indent=1))
+        return
     cores = sorted(os.sched_getaffinity(0))
     jobs = []  # interleaved: variants alternate within a round, the order flips each round
     for rnd in range(a.rounds):
@@ -184,6 +244,7 @@ def main() -> None:
         r.update(round=rnd, flags=fname, load_before=load0, load_after=os.getloadavg(),
                  process_wall_s=time.perf_counter() - t)  # fmt: skip
         runs.append(r)
+        print("CHILD " + json.dumps(r), flush=True)
         for B, row in r["B"].items():
             print(f"round {rnd} {v:8s} {fname:14s} B={B:4s} "
                   f"{row['us_per_member_step']:7.3f} us/member-step  compile "
@@ -206,27 +267,7 @@ def main() -> None:
         running.append((*launch(job, core), core))
     for x in running:
         finish(x)
-    summary = {}
-    ref = {B: runs[0]["B"][B]["y_end_first"] for B in runs[0]["B"]} if runs else {}
-    for v in variants:
-        for fname in flag_sets:
-            rows = [r for r in runs if r["variant"] == v and r["flags"] == fname]
-            for B in (rows[0]["B"] if rows else ()):
-                us = [r["B"][B]["us_per_member_step"] for r in rows]
-                comp = [r["B"][B]["compile_s"] for r in rows]
-                dev = max(max(abs(x - y) / max(abs(y), 1e-300) for x, y in
-                              zip(r["B"][B]["y_end_first"], ref[B], strict=True)
-                              if abs(y) > 1e-8) for r in rows)  # fmt: skip
-                summary[f"{v}/{fname}/B{B}"] = {
-                    "us_per_member_step_median": statistics.median(us),
-                    "us_per_member_step": us,
-                    "compile_s_median": statistics.median(comp), "compile_s": comp,
-                    "max_rel_dev_y_end_vs_first_run": dev,
-                }  # fmt: skip
-    for key, row in summary.items():
-        base = summary.get("sums/" + key.split("/", 1)[1])
-        if base:
-            row["x_sums"] = row["us_per_member_step_median"] / base["us_per_member_step_median"]
+    summary = summarize(runs, variants, flag_sets)
     res = {"started": started, "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
            "cores": len(os.sched_getaffinity(0)), "rounds": a.rounds, "B": Bs, "t1": a.t1,
            "parallel": a.parallel, "flag_sets": flag_sets, "summary": summary,
