@@ -16,8 +16,10 @@ with `own_process_environment(flags)`: flags `base` =
 flags first).  Per process and B: the compile time of the program (`lower().compile()`), and
 the wall of one compiled call of `fixed_step_batch(..., save_every=None)` over 10 s of the
 reference facility under the default sine command (B members, beta_e spread +-5 %) at
-dt = step_for_accuracy(1e-6), as microseconds per member-step.  Variants interleaved,
-`--rounds` rounds, medians; the load average before and after each process.
+dt = step_for_accuracy(1e-6), as microseconds per member-step, by the wall clock and by the
+process's CPU time (on a loaded machine the CPU time is what the shared core gave it).
+Variants interleaved, `--rounds` rounds, medians; the load average before and after each
+process.
 
     python benchmarks/stepper_ab.py [--rounds 2] [--B 128,512] [--t1 10] [--parallel 2]
         [--variants sums,buffer,diffrax] [--out FILE]
@@ -114,17 +116,20 @@ def child(variant: str, Bs: list[int], t1: float, core: int) -> dict:
         t = time.perf_counter()
         lowered = jax.jit(run).lower(pb)
         t_lower = time.perf_counter() - t
-        t = time.perf_counter()
+        t, c0 = time.perf_counter(), time.process_time()
         compiled = lowered.compile()
-        t_compile = time.perf_counter() - t
+        t_compile, c_compile = time.perf_counter() - t, time.process_time() - c0
         text = compiled.as_text() or ""
-        t = time.perf_counter()
+        t, c0 = time.perf_counter(), time.process_time()
         y, status = jax.block_until_ready(compiled(pb))
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - c0
         n = max(1, int(math.ceil(t1 / dt - 1e-9)))  # as fixed_step_batch (save_every=None)
         out["B"][str(B)] = {
             "lower_s": t_lower, "compile_s": t_compile, "wall_s": wall, "n_steps": n,
             "us_per_member_step": wall / (B * n) * 1e6,
+            # this process's CPU time (all its threads): what the shared core gave it
+            "compile_cpu_s": c_compile, "cpu_s": cpu,
+            "us_per_member_step_cpu": cpu / (B * n) * 1e6,
             "small_call_in_compiled_text": "small_call" in text,
             "status_ok": bool(jnp.all(status == 0)),
             "y_end_checksum": [float(x) for x in jnp.sum(y, axis=0)[:8]],
@@ -150,6 +155,15 @@ def summarize(runs: list[dict], variants, flag_sets) -> dict:
                        "compile_s_median": statistics.median(comp), "compile_s": comp,
                        "small_call_in_compiled_text": [r["B"][B]["small_call_in_compiled_text"]
                                                        for r in rows]}  # fmt: skip
+                cpu = [r["B"][B]["us_per_member_step_cpu"] for r in rows
+                       if "us_per_member_step_cpu" in r["B"][B]]
+                if cpu:  # (runs of an older child lack the CPU times)
+                    ccpu = [r["B"][B]["compile_cpu_s"] for r in rows
+                            if "compile_cpu_s" in r["B"][B]]
+                    row.update(us_per_member_step_cpu_median=statistics.median(cpu),
+                               us_per_member_step_cpu=cpu,
+                               compile_cpu_s_median=statistics.median(ccpu),
+                               compile_cpu_s=ccpu)  # fmt: skip
                 if all("y_end_first" in r["B"][B] for r in rows) and "y_end_first" in first[B]:
                     ref = first[B]["y_end_first"]
                     row["max_rel_dev_y_end_vs_first_run"] = max(
@@ -161,6 +175,9 @@ def summarize(runs: list[dict], variants, flag_sets) -> dict:
         base = summary.get("sums/" + key.split("/", 1)[1])
         if base:
             row["x_sums"] = row["us_per_member_step_median"] / base["us_per_member_step_median"]
+            if "us_per_member_step_cpu_median" in row and "us_per_member_step_cpu_median" in base:
+                row["x_sums_cpu"] = (row["us_per_member_step_cpu_median"]
+                                     / base["us_per_member_step_cpu_median"])  # fmt: skip
     return summary
 
 
