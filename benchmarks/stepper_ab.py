@@ -2,12 +2,13 @@
 integrator step with no overhead", issue 22 item 1): three implementations of the same step
 (the same diffrax Tsit5 tableau, results equal to rounding):
 
-- ``sums``: `ddts_jax._rk.rk_step` (the library's): running stage sums by fused
-  multiply-adds into a shift register of pending stage inputs, no dynamically indexed
-  stage buffer, no tensordot;
+- ``sums``: running stage sums by fused multiply-adds into a shift register of pending
+  stage inputs, no dynamically indexed stage buffer, no tensordot (`sums_step`);
 - ``buffer``: the stage derivatives in an (S, B, 90) buffer, each stage input a tensordot of
-  a tableau row with it (the code before `_rk.py`);
-- ``diffrax``: diffrax's own `Tsit5().step` in the scan (FSAL state passed in).
+  a tableau row with it (the code before `_rk.py`, `buffer_step`);
+- ``diffrax``: diffrax's own `Tsit5().step` in the scan, FSAL state passed in
+  (`diffrax_step`: the same code as the library's `ddts_jax._rk.rk_step`, kept apart so
+  that the variants measured stay fixed).
 
 Each (variant, XLA flags) pair runs in a fresh process pinned to one core (`claim_core`,
 else the core by position; `--parallel` such processes at once, each on a core of its own),
@@ -45,6 +46,51 @@ VARIANTS = ("sums", "buffer", "diffrax")
 
 
 # ------------------------------------------------------------------ the alternative steps
+def sums_step(solver, f, t, h, y0, f0, theta=None):
+    """`rk_step`'s contract by running sums: each stage derivative, once computed, added by a
+    fused multiply-add into the pending inputs of the later stages (a shift register: the
+    next stage's input always in row 0), the error estimate and the dense-output points."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from ddts_jax._rk import Step, dense_weights, stage_table
+
+    tab = stage_table(solver)
+    S = tab.S
+    # shift[i, r] = h a[i + 1 + r, i]: what stage i adds to the pending input in row r (the
+    # input of stage i + 1 + r); rows past the last stage are padding
+    shift = np.zeros((S, S - 1))
+    for i in range(S):
+        for r in range(S - 1):
+            if i + 1 + r < S:
+                shift[i, r] = h * tab.a[i + 1 + r, i]
+    shift_, c_, e_ = jnp.asarray(shift), jnp.asarray(tab.c * h), jnp.asarray(tab.e * h)
+    bshape = (S - 1,) + (1,) * y0.ndim
+    pending = y0[None] + shift_[0].reshape(bshape) * f0[None]  # (S - 1, ...)
+    err = e_[0] * f0
+    dense = None
+    if theta is not None:
+        w_ = h * dense_weights(solver, theta)  # (m, S)
+        wshape = (w_.shape[0],) + (1,) * y0.ndim
+        dense = (w_, y0[None] + w_[:, 0].reshape(wshape) * f0[None])
+
+    def stage(i, carry):
+        pending, _, err, yth = carry
+        z = pending[0]
+        k = f(t + c_[i], z)
+        nxt = jnp.concatenate([pending[1:], y0[None]], axis=0)
+        pending = nxt + shift_[i].reshape(bshape) * k[None]
+        err = err + e_[i] * k
+        if yth is not None:
+            yth = yth + dense[0][:, i].reshape(wshape) * k[None]
+        return pending, (z, k), err, yth
+
+    carry0 = (pending, (y0, f0), err, None if dense is None else dense[1])
+    _, (y1, f1), err, yth = jax.lax.fori_loop(1, S, stage, carry0)
+    return Step(y1, err, f1, yth)
+
+
 def buffer_step(solver, f, t, h, y0, f0, theta=None):
     """`rk_step`'s contract with a stage buffer and tensordot (the pre-`_rk.py` form)."""
     import jax
@@ -98,8 +144,8 @@ def child(variant: str, Bs: list[int], t1: float, core: int) -> dict:
     import ddts_jax as d
     import ddts_jax._fixed_batch as fb
 
-    if variant != "sums":  # this process only (a benchmark's own process)
-        fb.rk_step = {"buffer": buffer_step, "diffrax": diffrax_step}[variant]
+    # this process only (a benchmark's own process)
+    fb.rk_step = {"sums": sums_step, "buffer": buffer_step, "diffrax": diffrax_step}[variant]
     p, c = d.load_params(), d.load_command()
     dt = d.step_for_accuracy(1e-6)
     out = {"variant": variant, "core": claimed if claimed is not None else core,

@@ -12,14 +12,14 @@ dense output), with every coefficient taken from diffrax's public solver objects
   estimate is h (k4 - f(t1, y1)) / 6, O(h^4).  Dense output: diffrax's cubic Hermite
   interpolant from the first and last stage (`ThirdOrderHermitePolynomialInterpolation`).
 
-`rk_step` combines the stages with running sums (each stage derivative, once computed,
-added by a fused multiply-add into the pending inputs of the later stages, the error
-estimate and the dense-output points): no stage buffer read back by a dynamic index and no
-tensordot.  The pending stage inputs are kept as a shift register (the next stage's input
-always in row 0), so the stage loop (one vector field in the compiled code, a short compile)
-indexes only a small table of coefficients.  benchmarks/stepper_ab.py measures it against a
-stage buffer combined with tensordot and against diffrax's own `Tsit5().step`
-(benchmarks/stepper_ab.json).
+`rk_step` is diffrax's own `solver.step` (the same step `diffeqsolve` takes in `simulate`
+and `simulate_batch`), with the FSAL derivative carried by the caller and the dense output
+from the solver's `interpolation_cls`.  benchmarks/stepper_ab.py measured it against the
+same tableau combined by a stage buffer and tensordot (the code before this module) and by
+running stage sums into a shift register of pending stage inputs (no dynamic index, no
+tensordot): per member-step in CPU time diffrax's step was as fast as the buffer and faster
+than the running sums (benchmarks/stepper_ab.json, stepper_ab_quiet.json), so the fixed-step
+and shared-step paths share diffrax's step exactly.
 """
 
 from __future__ import annotations
@@ -117,39 +117,16 @@ class Step(NamedTuple):
 
 def rk_step(solver: diffrax.AbstractERK, f, t, h: float, y0: jax.Array, f0: jax.Array,
             theta=None) -> Step:  # fmt: skip
-    """One step of `solver`'s tableau from (t, y0), with f0 = f(t, y0) given (FSAL), by
-    running sums (module docs).  `f(t, y)` maps an array to an array of its shape; `theta`:
-    (m,) fractions of the step in [0, 1] at which to form the dense output as well."""
-    tab = stage_table(solver)
-    S = tab.S
-    # shift[i, r] = h a[i + 1 + r, i]: what stage i adds to the pending input in row r (the
-    # input of stage i + 1 + r); rows past the last stage are padding
-    shift = np.zeros((S, S - 1))
-    for i in range(S):
-        for r in range(S - 1):
-            if i + 1 + r < S:
-                shift[i, r] = h * tab.a[i + 1 + r, i]
-    shift_, c_, e_ = jnp.asarray(shift), jnp.asarray(tab.c * h), jnp.asarray(tab.e * h)
-    bshape = (S - 1,) + (1,) * y0.ndim
-    pending = y0[None] + shift_[0].reshape(bshape) * f0[None]  # (S - 1, ...)
-    err = e_[0] * f0
-    dense = None
-    if theta is not None:
-        w_ = h * dense_weights(solver, theta)  # (m, S)
-        wshape = (w_.shape[0],) + (1,) * y0.ndim
-        dense = (w_, y0[None] + w_[:, 0].reshape(wshape) * f0[None])
-
-    def stage(i, carry):
-        pending, _, err, yth = carry
-        z = pending[0]
-        k = f(t + c_[i], z)
-        nxt = jnp.concatenate([pending[1:], y0[None]], axis=0)
-        pending = nxt + shift_[i].reshape(bshape) * k[None]
-        err = err + e_[i] * k
-        if yth is not None:
-            yth = yth + dense[0][:, i].reshape(wshape) * k[None]
-        return pending, (z, k), err, yth
-
-    carry0 = (pending, (y0, f0), err, None if dense is None else dense[1])
-    _, (y1, f1), err, yth = jax.lax.fori_loop(1, S, stage, carry0)
-    return Step(y1, err, f1, yth)
+    """One step of `solver` from (t, y0) by diffrax's own `solver.step`, with f0 = f(t, y0)
+    given (the FSAL state), and its dense output (`solver.interpolation_cls`) at `theta`:
+    (m,) fractions of the step in [0, 1], or None.  `f(t, y)` maps an array to an array of
+    its shape."""
+    stage_table(solver)  # (an FSAL tableau whose last stage is the solution)
+    term = diffrax.ODETerm(lambda tt, y, args: f(tt, y))
+    y1, y_err, dense, (_, f1), _ = solver.step(term, t, t + h, y0, None,
+                                               (jnp.asarray(False), f0), made_jump=False)
+    y_theta = None
+    if theta is not None:  # the interpolant in units of the step: evaluated at theta itself
+        interp = solver.interpolation_cls(t0=0.0, t1=1.0, **dense)
+        y_theta = jax.vmap(interp.evaluate)(jnp.atleast_1d(jnp.asarray(theta, jnp.float64)))
+    return Step(y1, y_err, f1, y_theta)

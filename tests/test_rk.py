@@ -1,6 +1,7 @@
 """The fixed-step loops' Runge-Kutta step (`ddts_jax._rk.rk_step`) on a linear ODE with a
 closed-form solution y(t) = expm(M t) y0: one step equal to diffrax's own `step` of the same
-solver (solution, embedded error estimate, FSAL derivative, dense output), orders of
+solver (solution, embedded error estimate, FSAL derivative, dense output) and to a NumPy
+evaluation of the tableau, orders of
 convergence measured by step halving against the exact solution, and the classical RK4 as a
 diffrax solver in `diffeqsolve`."""
 
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from ddts_jax._rk import RK4, SOLVERS, dense_weights, rk_step
+from ddts_jax._rk import RK4, SOLVERS, dense_weights, rk_step, stage_table
 
 # a damped oscillator and a decaying pair: eigenvalues -0.5 +- 3j, -1, -2 (not normal)
 M = np.array([[-0.5, 3.0, 0.2, 0.0], [-3.0, -0.5, 0.0, 0.1], [0.0, 0.0, -1.0, 0.7],
@@ -50,6 +51,15 @@ def test_one_step_is_diffrax_step(method):
     np.testing.assert_allclose(ours.y_error, y_err, rtol=1e-12, atol=1e-16)
     np.testing.assert_allclose(ours.f1, f1, rtol=1e-15, atol=1e-15)
     assert np.max(np.abs(y_err)) > 1e-12  # a real estimate, not zero
+    # and both equal a plain NumPy evaluation of the Butcher tableau (stage by stage)
+    tab = stage_table(solver)
+    ks = []
+    for i in range(tab.S):
+        ks.append(M @ (Y0 + h * sum(tab.a[i, j] * ks[j] for j in range(i))))
+    np.testing.assert_allclose(ours.y1, Y0 + h * sum(b * k for b, k in zip(tab.b, ks)),
+                               rtol=1e-15, atol=1e-16)  # fmt: skip
+    np.testing.assert_allclose(ours.y_error, h * sum(e * k for e, k in zip(tab.e, ks)),
+                               rtol=1e-12, atol=1e-16)  # fmt: skip
     interp = solver.interpolation_cls(t0=t0, t1=t0 + h, **dense)
     want = jax.vmap(interp.evaluate)(t0 + theta * h)
     np.testing.assert_allclose(ours.y_theta, want, rtol=1e-14, atol=1e-15)
