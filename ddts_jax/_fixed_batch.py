@@ -8,8 +8,8 @@ vector field per stage), outputs are taken at step ends (every `save_every` step
 the dense output, at given times, and the sweep metrics can be accumulated on the fly instead
 of saving a time history.
 
-Methods (`method=`), both stepped by `_rk.rk_step` (diffrax's own `solver.step`, the
-coefficients and dense output from diffrax's solver objects):
+Methods (`method=`), both stepped by `_rk.rk_step` (one implementation, the coefficients
+and dense output from diffrax's solver objects):
 
 - ``"tsit5"``: diffrax's `Tsit5` (6 new evaluations per step, FSAL): within 1e-6 m over
   10 s at 5.5 ms on the reference facility (`STEP_TABLE`), a step set by stability (the

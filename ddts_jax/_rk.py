@@ -12,14 +12,13 @@ dense output), with every coefficient taken from diffrax's public solver objects
   estimate is h (k4 - f(t1, y1)) / 6, O(h^4).  Dense output: diffrax's cubic Hermite
   interpolant from the first and last stage (`ThirdOrderHermitePolynomialInterpolation`).
 
-`rk_step` is diffrax's own `solver.step` (the same step `diffeqsolve` takes in `simulate`
-and `simulate_batch`), with the FSAL derivative carried by the caller and the dense output
-from the solver's `interpolation_cls`.  benchmarks/stepper_ab.py measured it against the
-same tableau combined by a stage buffer and tensordot (the code before this module) and by
-running stage sums into a shift register of pending stage inputs (no dynamic index, no
-tensordot): per member-step in CPU time diffrax's step was as fast as the buffer and faster
-than the running sums (benchmarks/stepper_ab.json, stepper_ab_quiet.json), so the fixed-step
-and shared-step paths share diffrax's step exactly.
+`rk_step` keeps the stage derivatives in a buffer contracted with the tableau's rows.
+benchmarks/stepper_ab.py measured it against diffrax's own `Tsit5().step` in the scan and
+against running stage sums into a shift register of pending stage inputs (no dynamic index,
+no tensordot): by CPU time per member-step the buffer and diffrax's step were alike and the
+running sums slower (benchmarks/stepper_ab.json, stepper_ab_quiet.json).  diffrax's step is
+not used because its stage loop (equinox's checkpointed while loop, a custom_vjp) has no
+forward mode: `jax.jacfwd` through it fails, and the sweep's `--gradients` needs it.
 """
 
 from __future__ import annotations
@@ -117,16 +116,24 @@ class Step(NamedTuple):
 
 def rk_step(solver: diffrax.AbstractERK, f, t, h: float, y0: jax.Array, f0: jax.Array,
             theta=None) -> Step:  # fmt: skip
-    """One step of `solver` from (t, y0) by diffrax's own `solver.step`, with f0 = f(t, y0)
-    given (the FSAL state), and its dense output (`solver.interpolation_cls`) at `theta`:
-    (m,) fractions of the step in [0, 1], or None.  `f(t, y)` maps an array to an array of
-    its shape."""
-    stage_table(solver)  # (an FSAL tableau whose last stage is the solution)
-    term = diffrax.ODETerm(lambda tt, y, args: f(tt, y))
-    y1, y_err, dense, (_, f1), _ = solver.step(term, t, t + h, y0, None,
-                                               (jnp.asarray(False), f0), made_jump=False)
+    """One step of `solver`'s tableau from (t, y0), with f0 = f(t, y0) given (FSAL): the
+    stage derivatives in an (S, ...) buffer, each stage input a tableau row contracted with
+    it (one vector field in the stage loop); the solution is the last stage's input (the
+    tableau's `ssal`), the error estimate `b_error` contracted with the stages, the dense
+    output (`dense_weights`, diffrax's interpolant) at `theta`: (m,) fractions of the step in
+    [0, 1], or None.  `f(t, y)` maps an array to an array of its shape."""
+    tab = stage_table(solver)
+    A_, c_, e_ = jnp.asarray(tab.a), jnp.asarray(tab.c), jnp.asarray(tab.e)
+
+    def stage(i, carry):
+        ks, _ = carry
+        z = y0 + h * jnp.tensordot(A_[i], ks, axes=1)
+        return ks.at[i].set(f(t + c_[i] * h, z)), z
+
+    ks0 = jnp.zeros((tab.S,) + y0.shape, y0.dtype).at[0].set(f0)
+    ks, y1 = jax.lax.fori_loop(1, tab.S, stage, (ks0, y0))
     y_theta = None
-    if theta is not None:  # the interpolant in units of the step: evaluated at theta itself
-        interp = solver.interpolation_cls(t0=0.0, t1=1.0, **dense)
-        y_theta = jax.vmap(interp.evaluate)(jnp.atleast_1d(jnp.asarray(theta, jnp.float64)))
-    return Step(y1, y_err, f1, y_theta)
+    if theta is not None:
+        w = dense_weights(solver, theta)
+        y_theta = y0[None] + h * jnp.einsum("mi,i...->m...", w, ks)
+    return Step(y1, h * jnp.tensordot(e_, ks, axes=1), ks[-1], y_theta)
