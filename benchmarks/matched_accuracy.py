@@ -1,7 +1,7 @@
 """Throughput at matched accuracy (issue 11): every method's leg-length error over 10 s and
 its batched throughput over 2 s, so that methods are compared at equal error.
 
-Sections (``--sections``, comma-separated; default all but etd):
+Sections (``--sections``, comma-separated; default all):
 
 - ``accuracy``: one JAX worker; the reference is `simulate` with Dopri8 at rtol 1e-12 (1 kHz
   output, cubic-spline interpolated to other times); each method's worst leg-length error
@@ -15,7 +15,6 @@ Sections (``--sections``, comma-separated; default all but etd):
   one 2 s run per core in two processes at once.
 - ``xla``: A/B of XLA CPU flags on the lean RK4 loop (B = 512), one worker per flag set,
   compiled on both cores, then pinned to core 0 and run in interleaved rounds.
-- ``etd``: accuracy of the exponential integrator (slow compile; opt-in).
 
 Writes benchmarks/matched_accuracy.json (``--out``), with the load average before and after
 each section.  The parent never imports JAX.
@@ -39,7 +38,6 @@ from pathlib import Path
 from _harness import HERE, log
 from sections.matched import (
     ACC_METHODS,
-    ETD_METHODS,
     ROUNDS,
     TP_METHODS,
     load,
@@ -78,8 +76,6 @@ def main():
         try:
             if sec == "accuracy":
                 sec_accuracy(res, pick(ACC_METHODS))
-            elif sec == "etd":
-                sec_accuracy(res, pick(ETD_METHODS))
             elif sec == "throughput":
                 sec_throughput(res, pick(TP_METHODS), args.rounds)
             elif sec == "xla":

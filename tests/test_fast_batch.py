@@ -54,14 +54,6 @@ def test_matches_vmap_simulate(batch, command, reference, method):
                                rtol=0, atol=1e3)  # Pa (of ~4e5; the start-up transient)
 
 
-def test_stage_loop_equals_unrolled(batch, command):
-    run = lambda unroll: jax.jit(lambda p: fixed_step_batch(  # noqa: E731
-        p, command, 0.05, DT, method="tsit5", unroll_stages=unroll))(batch)
-    a, b = run(False), run(True)
-    np.testing.assert_allclose(np.asarray(a.channels["l_p"]), np.asarray(b.channels["l_p"]),
-                               rtol=0, atol=1e-13)  # fmt: skip
-
-
 def test_metrics_on_the_fly(batch, command):
     res = jax.jit(lambda p: fixed_step_batch(p, command, T, DT, method="rk4", metrics=True,
                                              settle=0.05, save_state=True,
@@ -208,3 +200,9 @@ def test_error_estimate_is_diffrax_tsit5_embedded_error(batch, command):
     np.testing.assert_allclose(res.error["max_local_leg_error"], leg, rtol=1e-6, atol=1e-15)
     # one step: the sum over steps is that step's value
     np.testing.assert_array_equal(res.error["leg_error"], res.error["max_local_leg_error"])
+    # the plain path (outputs at step ends) forms the same estimate with error=True
+    plain = jax.jit(lambda p: fixed_step_batch(p, command, h, h, method="tsit5",
+                                               error=True))(batch)  # fmt: skip
+    assert set(plain.error) == set(ERROR_NAMES)
+    np.testing.assert_allclose(plain.error["max_local_error"], rms, rtol=1e-9)
+    np.testing.assert_allclose(plain.error["max_local_leg_error"], leg, rtol=1e-6, atol=1e-15)

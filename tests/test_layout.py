@@ -214,8 +214,6 @@ def test_the_cycle_check_finds_a_cycle(tmp_path):
     ]
 
 
-@pytest.mark.xfail(strict=False, reason="over 500 lines: ddts_jax/_fixed_batch.py (issue 22, "
-                   "being split on another branch)")  # fmt: skip
 def test_no_module_over_500_lines():
     long = {name: n for name, path in _modules().items()
             if (n := len(path.read_text().splitlines())) > MAX_LINES}  # fmt: skip

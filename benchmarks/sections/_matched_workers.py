@@ -17,14 +17,20 @@ T_TP = 2.0  # s per member, the throughput runs
 RATE_OUT = 100.0  # Hz, output rate of the throughput runs
 
 
+#: PI step-size controller coefficients (pcoeff, icoeff) of the `ctrl` variants
+PI_COEFFS = {
+    "I": (0.0, 1.0),  # diffrax's default
+    "hairer": (0.4, 0.3),  # Hairer & Wanner, as recommended in diffrax's docs
+    "H211PI": (-1.0 / 6.0, 1.0 / 3.0),  # Soederlind's H211PI (b1 = b2 = 1/6)
+}
+
+
 def _controller_patch(kind):
     """A context in which diffrax.PIDController(...) gets the PI coefficients of `kind`
     (used while tracing simulate / simulate_batch, which build their own controller)."""
     import contextlib
 
     import diffrax
-
-    from ddts_jax._controller import PI_COEFFS
 
     @contextlib.contextmanager
     def ctx():
@@ -68,9 +74,6 @@ def _build(spec, d, jax, jnp, t1, batch: bool):
     def one(p, c, f):
         ps = jax.vmap(lambda fi: perturbed(d, p, fi))(f)
         kw = {}
-        if "groups" in spec:
-            kw["linear_groups"] = {"servo": fb.SERVO_GROUPS, "fast": fb.FAST_GROUPS}[
-                spec["groups"]]  # fmt: skip
         if spec.get("metrics"):
             kw.update(metrics=True, save_every=None, settle=1.0)
         elif batch:

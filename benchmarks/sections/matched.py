@@ -1,5 +1,5 @@
 """Section `matched`: throughput at matched accuracy (issue 11), and the parent side of
-`benchmarks/matched_accuracy.py` (its sections `accuracy`, `etd`, `throughput`, `xla`; the
+`benchmarks/matched_accuracy.py` (its sections `accuracy`, `throughput`, `xla`; the
 methods are described there).  `run.py` runs the throughput section only."""
 
 from __future__ import annotations
@@ -55,12 +55,6 @@ ACC_METHODS = {
     "lean_tsit5_dt5ms": {"kind": "lean", "method": "tsit5", "dt": 5e-3},
     "lean_tsit5_dt5.5ms": {"kind": "lean", "method": "tsit5", "dt": 5.5e-3},
 }
-ETD_METHODS = {
-    f"lean_etdrk4_{g}_dt{dt}ms": {"kind": "lean", "method": "etdrk4", "dt": dt * 1e-3,
-                                   "groups": g}
-    for g, dts in (("servo", (4, 6, 8)), ("fast", (4,)))
-    for dt in dts
-}  # fmt: skip
 
 XLA_SETS = {
     "base": BASE_FLAGS,
