@@ -12,7 +12,8 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from . import _export, _segments
+from . import _export
+from . import _segments
 from ._channels import STATE_CHANNELS, output_channels, state_channels
 from ._channels import stroke_margin as stroke_margin
 from ._commands import AbstractCommand
