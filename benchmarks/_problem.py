@@ -53,11 +53,11 @@ GRAD_KEYS = (
 
 
 def _worker_flags() -> str:
-    """The flags of the sweep's pinned workers (ddts_jax/_workers.py, which this measurement
+    """The flags of the sweep's pinned workers (ddts_jax/runtime/_workers.py, which this measurement
     justifies), read from the file so that this parent process never imports jax."""
     import importlib.util
 
-    path = Path(__file__).resolve().parents[1] / "ddts_jax" / "_workers.py"
+    path = Path(__file__).resolve().parents[1] / "ddts_jax" / "runtime" / "_workers.py"
     spec = importlib.util.spec_from_file_location("_ddts_workers", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -108,7 +108,7 @@ def perturbed(d, params, f):
 
 def solver_name() -> str:
     try:
-        from ddts_jax._simulate import default_solver
+        from ddts_jax.solving._simulate import default_solver
 
         return type(default_solver()).__name__
     except Exception:  # noqa: BLE001

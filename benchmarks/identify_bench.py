@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+
 os.environ.setdefault("JAX_ENABLE_X64", "1")  # ddts_jax needs float64 (subprocesses inherit it)
 import platform
 import sys

@@ -1,7 +1,7 @@
 """Where a `ddts simulate` spends its time (issue 20): import, trace, lower, compile or load
 from the cache, and the rest (running, I/O, Python), each in a fresh process set up as the
 `ddts` command sets itself up, with JAX's monitoring events: cold (empty cache: the
-programs are traced, exported to disk, `ddts_jax/_export.py`, and compiled), warm (the
+programs are traced, exported to disk, `ddts_jax/runtime/_export.py`, and compiled), warm (the
 same command again: the exported programs are read, not traced), and warm after a small
 change (`--t1 CHANGED`: the same programs).  The floor (`python -c "import jax;
 jax.numpy.zeros(1).block_until_ready()"`, the fastest of 3) is timed in the same run, and so are the
@@ -36,7 +36,7 @@ own_process_settings(True)  # as the `ddts simulate` process, before JAX is impo
 t0 = time.perf_counter()
 import jax, jax.monitoring as mon  # the imports a run pays (the library's come below)
 import diffrax, equinox, optimistix  # noqa: F401
-import ddts_jax._simulate as S, ddts_jax.io  # noqa: F401
+import ddts_jax.solving._simulate as S, ddts_jax.io  # noqa: F401
 t_import = time.perf_counter() - t0
 model = {"traces": 0}
 def counting(fn):
@@ -86,7 +86,7 @@ def import_times(env, cwd) -> dict:
     diffrax, equinox, optimistix, lineax, ddts_jax): cumulative seconds of each top-level
     package where it is first imported, so a package imported by an earlier one (equinox,
     optimistix, lineax by diffrax) is counted in that one's too."""
-    code = "import jax, diffrax, equinox, optimistix, lineax, ddts_jax._simulate, ddts_jax.io"
+    code = "import jax, diffrax, equinox, optimistix, lineax, ddts_jax.solving._simulate, ddts_jax.io"
     p = subprocess.run([sys.executable, "-X", "importtime", "-c", code], env=env, cwd=cwd,
                        capture_output=True, text=True, check=True)  # fmt: skip
     out: dict[str, float] = {}

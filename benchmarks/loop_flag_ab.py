@@ -54,7 +54,11 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=HERE / "loop_flag_ab.json")
     a = ap.parse_args()
     sys.path.insert(0, str(HERE.parent))
-    from ddts_jax._workers import SINGLE_KERNEL_LOOPS, WORKER_XLA_FLAGS, own_process_environment
+    from ddts_jax.runtime._workers import (
+        SINGLE_KERNEL_LOOPS,
+        WORKER_XLA_FLAGS,
+        own_process_environment,
+    )
 
     variants = {"base": WORKER_XLA_FLAGS, "single_kernel_loops":
                 f"{WORKER_XLA_FLAGS} {SINGLE_KERNEL_LOOPS}"}  # fmt: skip

@@ -1,6 +1,6 @@
 """What the streaming metrics cost in an adaptive sweep chunk.
 
-The sweep's adaptive and shared-step modes fold the streaming metrics (`ddts_jax._metrics`)
+The sweep's adaptive and shared-step modes fold the streaming metrics (`ddts_jax.solving._metrics`)
 over each `Solution`'s samples with `lax.scan`.  This times, for one chunk of B members
 (jit(vmap), after compile, median of `--rounds`): the solve (`simulate`), the scan fold of the
 built-in metrics, and a vectorised formula of the same metrics over the whole (T, 6) arrays
@@ -26,7 +26,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import ddts_jax as ddts  # noqa: E402
-from ddts_jax._metrics import BUILTIN_METRICS, MetricSet  # noqa: E402
+from ddts_jax.solving._metrics import BUILTIN_METRICS, MetricSet  # noqa: E402
 
 
 def vectorised(params, sol, settle):

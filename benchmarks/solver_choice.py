@@ -13,6 +13,7 @@ default coefficients (pcoeff = 0, icoeff = 1, dcoeff = 0), i.e. an integral (I) 
 """
 
 import os
+
 os.environ.setdefault("JAX_ENABLE_X64", "1")  # ddts_jax needs float64 (subprocesses inherit it)
 import json
 import os

@@ -7,7 +7,7 @@ integrator step with no overhead", issue 22 item 1): three implementations of th
 - ``buffer``: the stage derivatives in an (S, B, 90) buffer, each stage input a tensordot of
   a tableau row with it (the code before `_rk.py`, `buffer_step`);
 - ``diffrax``: diffrax's own `Tsit5().step` in the scan, FSAL state passed in
-  (`diffrax_step`: the same code as the library's `ddts_jax._rk.rk_step`, kept apart so
+  (`diffrax_step`: the same code as the library's `ddts_jax.solving._rk.rk_step`, kept apart so
   that the variants measured stay fixed).
 
 Each (variant, XLA flags) pair runs in a fresh process pinned to one core (`claim_core`,
@@ -54,7 +54,7 @@ def sums_step(solver, f, t, h, y0, f0, theta=None):
     import jax.numpy as jnp
     import numpy as np
 
-    from ddts_jax._rk import Step, dense_weights, stage_table
+    from ddts_jax.solving._rk import Step, dense_weights, stage_table
 
     tab = stage_table(solver)
     S = tab.S
@@ -96,7 +96,7 @@ def buffer_step(solver, f, t, h, y0, f0, theta=None):
     import jax
     import jax.numpy as jnp
 
-    from ddts_jax._rk import Step, dense_weights, stage_table
+    from ddts_jax.solving._rk import Step, dense_weights, stage_table
 
     tab = stage_table(solver)
     A_, c_, e_ = jnp.asarray(tab.a), jnp.asarray(tab.c), jnp.asarray(tab.e)
@@ -120,7 +120,7 @@ def diffrax_step(solver, f, t, h, y0, f0, theta=None):
     import jax
     import jax.numpy as jnp
 
-    from ddts_jax._rk import Step
+    from ddts_jax.solving._rk import Step
 
     term = diffrax.ODETerm(lambda tt, y, args: f(tt, y))
     y1, y_err, dense, (_, f1), _ = solver.step(term, t, t + h, y0, None,
@@ -134,7 +134,7 @@ def diffrax_step(solver, f, t, h, y0, f0, theta=None):
 
 # ------------------------------------------------------------------ child process
 def child(variant: str, Bs: list[int], t1: float, core: int) -> dict:
-    from ddts_jax._workers import available_cores, claim_core, pin_to_core
+    from ddts_jax.runtime._workers import available_cores, claim_core, pin_to_core
 
     claimed = claim_core(available_cores() or [core], core)
     pinned = pin_to_core(claimed if claimed is not None else core)
@@ -142,7 +142,7 @@ def child(variant: str, Bs: list[int], t1: float, core: int) -> dict:
     import jax.numpy as jnp
 
     import ddts_jax as d
-    import ddts_jax._fixed_batch as fb
+    import ddts_jax.solving._fixed_batch as fb
 
     # this process only (a benchmark's own process)
     fb.rk_step = {"sums": sums_step, "buffer": buffer_step, "diffrax": diffrax_step}[variant]
@@ -263,7 +263,11 @@ def main() -> None:
     if a.child:
         print("RESULT " + json.dumps(child(a.child[0], Bs, a.t1, int(a.child[1]))), flush=True)
         return
-    from ddts_jax._workers import SINGLE_KERNEL_LOOPS, WORKER_XLA_FLAGS, own_process_environment
+    from ddts_jax.runtime._workers import (
+        SINGLE_KERNEL_LOOPS,
+        WORKER_XLA_FLAGS,
+        own_process_environment,
+    )
 
     flag_sets = {"base": WORKER_XLA_FLAGS,
                  "single_kernel": f"{WORKER_XLA_FLAGS} {SINGLE_KERNEL_LOOPS}"}  # fmt: skip

@@ -25,6 +25,7 @@ others).
 import argparse
 import json
 import os
+
 os.environ.setdefault("JAX_ENABLE_X64", "1")  # ddts_jax needs float64 (subprocesses inherit it)
 import platform
 import resource
@@ -85,7 +86,7 @@ def _engine_child(a: dict) -> None:
     """One engine worker: pinned to core a["core"] with one XLA thread (set before JAX
     starts, as the sweep's workers are), compiles its engine, prints READY; on each GO runs
     its share of the chunks (every `workers`-th, as B-member calls) and prints DONE wall."""
-    from ddts_jax._workers import WORKER_XLA_FLAGS, own_process_environment, pin_to_core
+    from ddts_jax.runtime._workers import WORKER_XLA_FLAGS, own_process_environment, pin_to_core
 
     os.environ.update(own_process_environment(WORKER_XLA_FLAGS))  # as the sweep's workers
     pinned = pin_to_core(a["core"])
@@ -97,9 +98,9 @@ def _engine_child(a: dict) -> None:
     import jax.numpy as jnp
     import numpy as np
 
-    from ddts_jax._fixed_batch import fixed_step_batch
-    from ddts_jax._params import set_value
-    from ddts_jax._segments import sample_times
+    from ddts_jax.model._params import set_value
+    from ddts_jax.solving._fixed_batch import fixed_step_batch
+    from ddts_jax.solving._segments import sample_times
     from ddts_jax.sweep._chunk import _chunk_function
 
     t_import = time.perf_counter() - t
@@ -206,13 +207,13 @@ def _sweep_child(a: dict) -> None:
     the call, with the time each chunk was stored."""
     import tempfile
 
-    from ddts_jax._workers import own_process_environment
+    from ddts_jax.runtime._workers import own_process_environment
 
     os.environ.update(own_process_environment())  # before JAX, as `ddts` does
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from ddts_jax._cache import CLI_MIN_COMPILE_TIME_S, enable_compilation_cache
+    from ddts_jax.runtime._cache import CLI_MIN_COMPILE_TIME_S, enable_compilation_cache
     from ddts_jax.sweep import run_sweep
 
     enable_compilation_cache(min_compile_time_s=CLI_MIN_COMPILE_TIME_S)

@@ -64,7 +64,7 @@ mon.register_event_duration_secs_listener(listener)
 import ddts_jax as ddts
 
 try:
-    from ddts_jax._cache import enable_compilation_cache
+    from ddts_jax.runtime._cache import enable_compilation_cache
 
     enable_compilation_cache(min_compile_time_s=0.0)  # (the library does not turn it on)
 except ImportError:  # a version without it: configure JAX's cache directly

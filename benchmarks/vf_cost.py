@@ -6,7 +6,7 @@ kernels (fusions, reductions, sin/cos) XLA makes of it.
 Two formulations, each measured in a fresh process pinned to one core (one XLA thread):
 
 - ``current``: the package as it is: short sums over the six actuators or three
-  components written as additions (`ddts_jax/_linalg.py`).
+  components written as additions (`ddts_jax/model/_linalg.py`).
 - ``reductions``: the same field with those sums written as `jnp.sum` (the formulation
   before; the package's functions are replaced by the old ones in that process only).
 
@@ -30,16 +30,16 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 N_CALLS = 2000
 BATCHES = (64, 256, 512)
-FLAGS = "--xla_cpu_multi_thread_eigen=false"  # the sweep workers' flag (ddts_jax/_workers.py)
+FLAGS = "--xla_cpu_multi_thread_eigen=false"  # the sweep workers' flag (ddts_jax/runtime/_workers.py)
 
 
 def _use_reductions():
     """Replace the additions over actuators/components by `jnp.sum` (the old form)."""
     import jax.numpy as jnp
 
-    import ddts_jax._dynamics as D
-    import ddts_jax._linalg as L
-    import ddts_jax._vector_field as V
+    import ddts_jax.model._dynamics as D
+    import ddts_jax.model._linalg as L
+    import ddts_jax.model._vector_field as V
 
     def matvec(M, v):
         return jnp.sum(M * v[..., None, :], axis=-1)

@@ -26,34 +26,34 @@ __version__ = "0.1.0"
 
 #: public name -> (module, attribute)
 _EXPORTS: dict[str, tuple[str, str]] = {
-    "AbstractCommand": ("._commands", "AbstractCommand"),
-    "ConstantVelocityCommand": ("._commands", "ConstantVelocityCommand"),
-    "ExternalLoad": ("._commands", "ExternalLoad"),
-    "POSE_NAMES": ("._schema", "POSE_NAMES"),
-    "SineCommand": ("._commands", "SineCommand"),
-    "StaticCommand": ("._commands", "StaticCommand"),
-    "TableCommand": ("._commands", "TableCommand"),
-    "initial_state": ("._equilibrium", "initial_state"),
+    "AbstractCommand": (".model._commands", "AbstractCommand"),
+    "ConstantVelocityCommand": (".model._commands", "ConstantVelocityCommand"),
+    "ExternalLoad": (".model._commands", "ExternalLoad"),
+    "POSE_NAMES": (".model._schema", "POSE_NAMES"),
+    "SineCommand": (".model._commands", "SineCommand"),
+    "StaticCommand": (".model._commands", "StaticCommand"),
+    "TableCommand": (".model._commands", "TableCommand"),
+    "initial_state": (".model._equilibrium", "initial_state"),
     "InputError": ("._errors", "InputError"),
     "ParameterError": ("._errors", "ParameterError"),
     "SimulationError": ("._errors", "SimulationError"),
-    "actuator_lengths": ("._kinematics", "actuator_lengths"),
-    "Params": ("._params", "Params"),
-    "get_value": ("._params", "get_value"),
-    "numeric_keys": ("._schema", "numeric_keys"),
-    "set_value": ("._params", "set_value"),
-    "validate_params": ("._params", "validate_params"),
-    "Solution": ("._simulate", "Solution"),
-    "SolverOptions": ("._options", "SolverOptions"),
-    "Status": ("._status", "Status"),
-    "enable_compilation_cache": ("._cache", "enable_compilation_cache"),
-    "SINGLE_KERNEL_LOOPS": ("._workers", "SINGLE_KERNEL_LOOPS"),
-    "simulate": ("._simulate", "simulate"),
-    "simulate_batch": ("._batch", "simulate_batch"),
-    "fixed_step_batch": ("._fixed_batch", "fixed_step_batch"),
-    "step_for_accuracy": ("._fixed_batch", "step_for_accuracy"),
-    "State": ("._state", "State"),
-    "vector_field": ("._vector_field", "vector_field"),
+    "actuator_lengths": (".model._kinematics", "actuator_lengths"),
+    "Params": (".model._params", "Params"),
+    "get_value": (".model._params", "get_value"),
+    "numeric_keys": (".model._schema", "numeric_keys"),
+    "set_value": (".model._params", "set_value"),
+    "validate_params": (".model._params", "validate_params"),
+    "Solution": (".solving._simulate", "Solution"),
+    "SolverOptions": (".solving._options", "SolverOptions"),
+    "Status": (".solving._status", "Status"),
+    "enable_compilation_cache": (".runtime._cache", "enable_compilation_cache"),
+    "SINGLE_KERNEL_LOOPS": (".runtime._workers", "SINGLE_KERNEL_LOOPS"),
+    "simulate": (".solving._simulate", "simulate"),
+    "simulate_batch": (".solving._batch", "simulate_batch"),
+    "fixed_step_batch": (".solving._fixed_batch", "fixed_step_batch"),
+    "step_for_accuracy": (".solving._fixed_batch", "step_for_accuracy"),
+    "State": (".model._state", "State"),
+    "vector_field": (".model._vector_field", "vector_field"),
     "load_command": (".io", "load_command"),
     "load_params": (".io", "load_params"),
     "save_command": (".io", "save_command"),
@@ -94,28 +94,9 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:  # for type checkers and IDEs: the same names, imported eagerly
-    from ._batch import simulate_batch as simulate_batch
-    from ._commands import AbstractCommand as AbstractCommand
-    from ._commands import ConstantVelocityCommand as ConstantVelocityCommand
-    from ._commands import ExternalLoad as ExternalLoad
-    from ._commands import SineCommand as SineCommand
-    from ._commands import StaticCommand as StaticCommand
-    from ._commands import TableCommand as TableCommand
-    from ._equilibrium import initial_state as initial_state
     from ._errors import InputError as InputError
     from ._errors import ParameterError as ParameterError
     from ._errors import SimulationError as SimulationError
-    from ._kinematics import actuator_lengths as actuator_lengths
-    from ._params import Params as Params
-    from ._params import get_value as get_value
-    from ._params import set_value as set_value
-    from ._params import validate_params as validate_params
-    from ._schema import POSE_NAMES as POSE_NAMES
-    from ._schema import numeric_keys as numeric_keys
-    from ._simulate import Solution as Solution
-    from ._simulate import simulate as simulate
-    from ._state import State as State
-    from ._vector_field import vector_field as vector_field
     from .analysis import frequency_response as frequency_response
     from .analysis import linearize as linearize
     from .analysis import modes as modes
@@ -127,5 +108,24 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, imported eagerl
     from .io import load_params as load_params
     from .io import save_command as save_command
     from .io import save_params as save_params
+    from .model._commands import AbstractCommand as AbstractCommand
+    from .model._commands import ConstantVelocityCommand as ConstantVelocityCommand
+    from .model._commands import ExternalLoad as ExternalLoad
+    from .model._commands import SineCommand as SineCommand
+    from .model._commands import StaticCommand as StaticCommand
+    from .model._commands import TableCommand as TableCommand
+    from .model._equilibrium import initial_state as initial_state
+    from .model._kinematics import actuator_lengths as actuator_lengths
+    from .model._params import Params as Params
+    from .model._params import get_value as get_value
+    from .model._params import set_value as set_value
+    from .model._params import validate_params as validate_params
+    from .model._schema import POSE_NAMES as POSE_NAMES
+    from .model._schema import numeric_keys as numeric_keys
+    from .model._state import State as State
+    from .model._vector_field import vector_field as vector_field
+    from .solving._batch import simulate_batch as simulate_batch
+    from .solving._simulate import Solution as Solution
+    from .solving._simulate import simulate as simulate
     from .sweep import SweepSpec as SweepSpec
     from .sweep import run_sweep as run_sweep

@@ -15,7 +15,7 @@ import math
 def param_unit(key: str) -> str:
     """The SI unit of a dotted parameter key (`"hydraulics.beta_e"` -> `"Pa"`), from the
     parameter schema (`_schema.NUMERIC_KEYS` / `OPTIONAL_KEYS`); `""` if unknown."""
-    from ._schema import NUMERIC_KEYS, OPTIONAL_KEYS
+    from .model._schema import NUMERIC_KEYS, OPTIONAL_KEYS
 
     section, _, name = key.partition(".")
     for table in (NUMERIC_KEYS, OPTIONAL_KEYS):

@@ -7,6 +7,7 @@ Writes experiments/out/exp1_*.png, exp1_modes.csv and exp1_summary.md.
 from __future__ import annotations
 
 import os
+
 os.environ.setdefault("JAX_ENABLE_X64", "1")  # ddts_jax needs float64 (subprocesses inherit it)
 import csv
 import time
@@ -16,7 +17,6 @@ import equinox as eqx
 import numpy as np
 
 import ddts_jax
-from ddts_jax._params import ModelOptions
 from ddts_jax.analysis import (
     BODE_AXES,
     MODE_COLUMNS,
@@ -29,6 +29,7 @@ from ddts_jax.analysis import (
     table_modes,
 )
 from ddts_jax.analysis._plots import plot_bode, plot_modes
+from ddts_jax.model._params import ModelOptions
 from ddts_jax.plots import save_figure
 
 OUT = Path(__file__).resolve().parent / "out"

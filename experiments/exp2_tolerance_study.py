@@ -14,6 +14,7 @@ exp2_summary.md, and docs/images/exp2_tolerance.png.
 from __future__ import annotations
 
 import os
+
 os.environ.setdefault("JAX_ENABLE_X64", "1")  # ddts_jax needs float64 (subprocesses inherit it)
 import shutil
 import time

@@ -17,6 +17,7 @@ docs/images/exp3_identification.png.
 from __future__ import annotations
 
 import os
+
 os.environ.setdefault("JAX_ENABLE_X64", "1")  # ddts_jax needs float64 (subprocesses inherit it)
 import json
 import shutil

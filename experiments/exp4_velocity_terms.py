@@ -20,6 +20,7 @@ docs/images/velocity_terms.png.
 from __future__ import annotations
 
 import os
+
 os.environ.setdefault("JAX_ENABLE_X64", "1")  # ddts_jax needs float64 (subprocesses inherit it)
 import shutil
 import time
@@ -31,8 +32,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 import ddts_jax
-from ddts_jax._params import ModelOptions
-from ddts_jax._vector_field import evaluate
+from ddts_jax.model._params import ModelOptions
+from ddts_jax.model._vector_field import evaluate
 from ddts_jax.plots import save_figure
 
 ROOT = Path(__file__).resolve().parent.parent

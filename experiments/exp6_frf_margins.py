@@ -35,13 +35,13 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import ddts_jax  # noqa: E402
-from ddts_jax import _signals  # noqa: E402
 from ddts_jax.analysis import _frf_logs as fl  # noqa: E402
 from ddts_jax.analysis._freqresp import dense_grid  # noqa: E402
 from ddts_jax.analysis._linearize import without_friction_band  # noqa: E402
 from ddts_jax.analysis._margins import loop_margins  # noqa: E402
 from ddts_jax.analysis._rig_plots import plot_frf, plot_margins  # noqa: E402
 from ddts_jax.io import save_results  # noqa: E402
+from ddts_jax.model import _signals  # noqa: E402
 from ddts_jax.plots import figure_bytes  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

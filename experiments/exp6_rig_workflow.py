@@ -41,12 +41,12 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import ddts_jax  # noqa: E402
-from ddts_jax import _signals as sig  # noqa: E402
 from ddts_jax import drive  # noqa: E402
-from ddts_jax._commands import POSE_NAMES  # noqa: E402
 from ddts_jax.cli import main as ddts  # noqa: E402
 from ddts_jax.drive._grid import knot_grid, sample_command  # noqa: E402
 from ddts_jax.io import read_pose_table, save_results, write_table  # noqa: E402
+from ddts_jax.model import _signals as sig  # noqa: E402
+from ddts_jax.model._commands import POSE_NAMES  # noqa: E402
 from ddts_jax.plots import save_figure  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent

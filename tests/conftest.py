@@ -16,7 +16,7 @@ jax.config.update("jax_numpy_rank_promotion", "allow")
 # start the backend now, with the environment's XLA flags: a `ddts simulate` run in-process
 # (`cli.main`) must not turn single-kernel loops on for the tests that follow it in this
 # process (XLA reads its flags once; reverse-mode derivatives are wrong under that setting,
-# ddts_jax/_workers.py)
+# ddts_jax/runtime/_workers.py)
 jax.devices()
 
 import ddts_jax  # noqa: E402

@@ -22,8 +22,6 @@ import numpy as np
 import pytest
 
 import ddts_jax
-from ddts_jax._params import ModelOptions
-from ddts_jax._state import State
 from ddts_jax.analysis import (
     BODE_AXES,
     bandwidth,
@@ -39,6 +37,8 @@ from ddts_jax.analysis import (
 )
 from ddts_jax.analysis._freqresp import Bode, fit_sinusoid
 from ddts_jax.analysis._linearize import HeldCommand
+from ddts_jax.model._params import ModelOptions
+from ddts_jax.model._state import State
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import ddts_jax as d
-from ddts_jax._state import LAYOUT
+from ddts_jax.model._state import LAYOUT
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks" / "baselines"))

@@ -13,7 +13,7 @@ import pytest
 
 import ddts_jax
 from ddts_jax import simulate_batch
-from ddts_jax._status import Status
+from ddts_jax.solving._status import Status
 
 STATUS_NONFINITE, STATUS_OK, STATUS_STROKE = Status.NONFINITE, Status.OK, Status.STROKE
 

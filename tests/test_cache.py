@@ -148,7 +148,7 @@ def test_the_library_does_not_turn_the_cache_on(tmp_path):
 def test_cache_is_not_enabled_over_a_users_own_folder(tmp_path):
     mine = str(tmp_path / "mine")
     code = (f"import jax; jax.config.update('jax_compilation_cache_dir', {mine!r})\n"
-            "from ddts_jax._cache import enable_compilation_cache, compilation_cache_dir\n"
+            "from ddts_jax.runtime._cache import enable_compilation_cache, compilation_cache_dir\n"
             "enable_compilation_cache(); enable_compilation_cache(min_compile_time_s=0)\n"
             "print(compilation_cache_dir(),"
             " jax.config.jax_persistent_cache_min_compile_time_secs)")
@@ -182,7 +182,7 @@ def test_sweep_exports_of_other_versions_are_pruned(tmp_path):
 
 
 def test_a_folder_above_its_bound_is_pruned_least_recently_used_first(tmp_path):
-    from ddts_jax._cache import PRUNE_TO_SHARE, prune
+    from ddts_jax.runtime._cache import PRUNE_TO_SHARE, prune
 
     files = []
     for k in range(10):  # 10 entries of 100 bytes, k = 0 the least recently used

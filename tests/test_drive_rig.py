@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 
 import ddts_jax
-from ddts_jax import _signals as sig
 from ddts_jax import drive
-from ddts_jax._commands import POSE_NAMES
 from ddts_jax._errors import InputError
 from ddts_jax.analysis import _frf_logs as fl
 from ddts_jax.cli import main
 from ddts_jax.drive._grid import knot_grid, sample_command, table_command
 from ddts_jax.io import save_results, write_table
+from ddts_jax.model import _signals as sig
+from ddts_jax.model._commands import POSE_NAMES
 
 T1 = 1.5  # s: the docking-like capture (contact at 1.2 s), multi-axis
 RATE = 250.0  # Hz: the rig's log rate (the FRF band ends at 25 Hz)

@@ -27,10 +27,10 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import ddts_jax
-from ddts_jax._actuator import volumes
-from ddts_jax._dynamics import table_block
-from ddts_jax._kinematics import actuator_frames, rotation_matrix
-from ddts_jax._params import ModelOptions
+from ddts_jax.model._actuator import volumes
+from ddts_jax.model._dynamics import table_block
+from ddts_jax.model._kinematics import actuator_frames, rotation_matrix
+from ddts_jax.model._params import ModelOptions
 
 T1 = 1.0
 RATE = 200.0
@@ -177,7 +177,7 @@ def test_energy_drift_with_reference_actuators_is_small_but_nonzero(free_referen
 def oil_springs(params, static):
     p = _base(params, massless=True, hydraulics=True, g=float(params.table.g))
     # static pressures at POSE0: sum F_i J_i = -gravity, p1 = F / (A_1 + A_2), p2 = -p1
-    from ddts_jax._equilibrium import static_pressures
+    from ddts_jax.model._equilibrium import static_pressures
 
     _, p1 = static_pressures(p, static, jnp.asarray(POSE0), 0.0)
     p1 = np.asarray(p1)

@@ -1,11 +1,11 @@
 """No tracing on a warm run (issue 20): `simulate`'s programs are kept on disk with
-`jax.export` (`ddts_jax/_export.py`) while the compilation cache is on, so that a later
+`jax.export` (`ddts_jax/runtime/_export.py`) while the compilation cache is on, so that a later
 `ddts simulate`, with the same or another --t1, --rate or parameter value, loads them and
 traces nothing of the model.
 
 "Traced" is counted in each child process by wrapping the model's entry points that only
-run while JAX traces a program (`ddts_jax._simulate.scaled_field`, the vector field of
-every solve, and `ddts_jax._simulate.equilibrium`, the initial state): a count of 0 means
+run while JAX traces a program (`ddts_jax.solving._simulate.scaled_field`, the vector field of
+every solve, and `ddts_jax.solving._simulate.equilibrium`, the initial state): a count of 0 means
 no program of the model was traced.  JAX's own trace events (`jaxpr_trace_duration`, with
 the program's name) are recorded beside it.
 """
@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddts_jax import _export
+from ddts_jax.runtime import _export
 
 ROOT = Path(__file__).resolve().parent.parent
 REFERENCE = ROOT / "ddts_jax" / "data" / "ddts_reference.toml"
@@ -33,7 +33,7 @@ import json, sys
 from ddts_jax.cli import main, own_process_settings
 own_process_settings(True)  # as the `ddts simulate` process sets itself up, before JAX
 import jax.monitoring as mon
-import ddts_jax._simulate as S
+import ddts_jax.solving._simulate as S
 counts = {"model": 0}
 traced = []
 def counting(fn):
@@ -50,7 +50,7 @@ mon.register_event_duration_secs_listener(listener)
 if sys.argv[1] == "library-progress":  # simulate(progress=True): the start and segment programs
     import numpy as np
     import ddts_jax
-    from ddts_jax._cache import enable_compilation_cache
+    from ddts_jax.runtime._cache import enable_compilation_cache
     from ddts_jax.io import load_command, load_params
     enable_compilation_cache()
     sol = ddts_jax.simulate(load_params(None), load_command(None), float(sys.argv[2]),

@@ -1,4 +1,4 @@
-"""`fixed_step_batch` (the lean fixed-step batch loop, ddts_jax._fixed_batch) against
+"""`fixed_step_batch` (the lean fixed-step batch loop, ddts_jax.solving._fixed_batch) against
 `jax.vmap(simulate)` at a tight tolerance: the same trajectories to the fixed step's own
 accuracy, failures isolated to their member, metrics on the fly equal to those of the saved
 history, and the gradient against central differences.  Short horizons."""
@@ -13,9 +13,9 @@ import pytest
 
 import ddts_jax
 from ddts_jax import Status
-from ddts_jax._fixed_batch import fixed_step_batch
-from ddts_jax._metrics import BUILTIN_METRICS as METRIC_NAMES
-from ddts_jax._metrics import MetricSet
+from ddts_jax.solving._fixed_batch import fixed_step_batch
+from ddts_jax.solving._metrics import BUILTIN_METRICS as METRIC_NAMES
+from ddts_jax.solving._metrics import MetricSet
 
 STATUS_OK, STATUS_STROKE, STATUS_NONFINITE = Status.OK, Status.STROKE, Status.NONFINITE
 
@@ -149,7 +149,7 @@ def test_step_table_is_the_measurement():
     import json
     from pathlib import Path
 
-    from ddts_jax._fixed_batch import STEP_TABLE
+    from ddts_jax.solving._fixed_batch import STEP_TABLE
 
     data = Path(__file__).resolve().parents[1] / "benchmarks" / "matched_accuracy.json"
     rows = [r for r in json.loads(data.read_text())["accuracy"].values() if isinstance(r, dict)]
@@ -167,9 +167,9 @@ def test_error_estimate_is_diffrax_tsit5_embedded_error(batch, command):
     vector field: its RMS norm and the leg-length change it makes, member by member."""
     import diffrax
 
-    from ddts_jax._fixed_batch import ERROR_NAMES
-    from ddts_jax._kinematics import leg_vectors, rotation_matrix
-    from ddts_jax._state import State
+    from ddts_jax.model._kinematics import leg_vectors, rotation_matrix
+    from ddts_jax.model._state import State
+    from ddts_jax.solving._fixed_batch import ERROR_NAMES
 
     h = 5e-3
     res = jax.jit(lambda p: fixed_step_batch(

@@ -16,7 +16,7 @@ import pytest
 
 import ddts_jax
 from ddts_jax import ParameterError
-from ddts_jax._params import ModelOptions
+from ddts_jax.model._params import ModelOptions
 
 DATA = Path(__file__).resolve().parent / "data"
 PKG_DATA = Path(str(resources.files("ddts_jax").joinpath("data")))

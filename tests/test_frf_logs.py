@@ -5,11 +5,11 @@ import pytest
 from scipy import signal as sps
 
 import ddts_jax
-from ddts_jax import _signals as sig
 from ddts_jax._errors import InputError
 from ddts_jax.analysis import _frf_logs as fl
 from ddts_jax.analysis._linearize import without_friction_band
 from ddts_jax.io import save_results, write_table
+from ddts_jax.model import _signals as sig
 
 X0 = np.array([-2.69, 0.0, 0.0, 0.0, 0.0, 0.0])
 POSE = ("x_I", "y_I", "z_I", "theta", "psi", "phi")

@@ -20,15 +20,15 @@ import numpy as np
 import pytest
 
 import ddts_jax
-from ddts_jax._full_terms import (
+from ddts_jax.model._full_terms import (
     bending_energy,
     extra_forces,
     generalized_velocity,
     kinetic_energy,
 )
-from ddts_jax._kinematics import body_rates, euler_rates, rotation_matrix
-from ddts_jax._params import ModelOptions
-from ddts_jax._vector_field import evaluate
+from ddts_jax.model._kinematics import body_rates, euler_rates, rotation_matrix
+from ddts_jax.model._params import ModelOptions
+from ddts_jax.model._vector_field import evaluate
 
 POSE0 = np.array([-2.69, 0.0, 0.0, 0.0, 0.0, 0.0])
 V0 = np.array([-0.2, 0.05, -0.04])

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from ddts_jax._actuator import (
+from ddts_jax.model._actuator import (
     actuator_inertia,
     coulomb_coefficient,
     lateral_stiffness,

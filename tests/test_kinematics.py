@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 import ddts_jax
-from ddts_jax._kinematics import (
+from ddts_jax.model._kinematics import (
     actuator_frames,
     body_accelerations,
     body_rates,

@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 
 import ddts_jax
-from ddts_jax._metrics import BUILTIN_METRICS, MetricSet
-from ddts_jax._params import set_value
-from ddts_jax._simulate import Solution
-from ddts_jax._state import State
+from ddts_jax.model._params import set_value
+from ddts_jax.model._state import State
+from ddts_jax.solving._metrics import BUILTIN_METRICS, MetricSet
+from ddts_jax.solving._simulate import Solution
 
 B = 16_385  # one past the 16,384 members where jaxlib 0.10.2 goes wrong
 #: members also checked by separate eager calls: the first, some in the middle, the last ones

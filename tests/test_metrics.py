@@ -1,4 +1,4 @@
-"""Streaming metrics (`ddts_jax._metrics`): the built-ins folded over a `Solution` and
+"""Streaming metrics (`ddts_jax.solving._metrics`): the built-ins folded over a `Solution` and
 updated per step in `fixed_step_batch` against the documented definitions computed with
 NumPy from the saved time history; the user-metric example of docs/sweep.md in the
 adaptive, shared-step and fixed-step sweep modes; the one channel function and stroke
@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 import ddts_jax
-from ddts_jax._channels import CHANNELS, output_channels, stroke_margin
-from ddts_jax._fixed_batch import fixed_step_batch
-from ddts_jax._metrics import BUILTIN_METRICS, Metric, MetricSet
+from ddts_jax.solving._channels import CHANNELS, output_channels, stroke_margin
+from ddts_jax.solving._fixed_batch import fixed_step_batch
+from ddts_jax.solving._metrics import BUILTIN_METRICS, Metric, MetricSet
 from ddts_jax.sweep import SweepError, SweepSpec, run_sweep
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "sweep.md"
@@ -188,5 +188,5 @@ def test_metric_definition_text_is_stable(params, command):
     so the definition hash is the same in every process (resume)."""
     user = docs_example()["USER_METRICS"]
     text = make_spec(params, command, user).definition()["metrics"]
-    assert text[0].startswith("max_abs_ldot_p=ddts_jax._metrics.Metric(")
+    assert text[0].startswith("max_abs_ldot_p=ddts_jax.solving._metrics.Metric(")
     assert "peak_rate_update" in text[0] and " at 0x" not in "".join(text)

@@ -12,7 +12,7 @@ import pytest
 from scipy.optimize import brentq
 
 import ddts_jax
-from ddts_jax._outputs import (
+from ddts_jax.solving._outputs import (
     absolute_pressures,
     format_pressure_excursions,
     format_stroke_failure,

@@ -25,7 +25,8 @@ import pytest
 from jax import monitoring
 
 import ddts_jax
-from ddts_jax import _segments, cli
+from ddts_jax import cli
+from ddts_jax.solving import _segments
 
 SOLVE = "jit(_simulate_whole)"
 BATCH = "jit(_batch_whole)"

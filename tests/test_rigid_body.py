@@ -25,8 +25,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import ddts_jax
-from ddts_jax._dynamics import accelerations, table_forces
-from ddts_jax._kinematics import (
+from ddts_jax.model._dynamics import accelerations, table_forces
+from ddts_jax.model._kinematics import (
     actuator_frames,
     body_accelerations,
     body_rates,
@@ -34,7 +34,7 @@ from ddts_jax._kinematics import (
     euler_rates,
     rotation_matrix,
 )
-from ddts_jax._params import ModelOptions
+from ddts_jax.model._params import ModelOptions
 
 mujoco = pytest.importorskip("mujoco")
 

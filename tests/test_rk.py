@@ -1,4 +1,4 @@
-"""The fixed-step loops' Runge-Kutta step (`ddts_jax._rk.rk_step`) on a linear ODE with a
+"""The fixed-step loops' Runge-Kutta step (`ddts_jax.solving._rk.rk_step`) on a linear ODE with a
 closed-form solution y(t) = expm(M t) y0: one step equal to diffrax's own `step` of the same
 solver (solution, embedded error estimate, FSAL derivative, dense output) and to a NumPy
 evaluation of the tableau, orders of
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from ddts_jax._rk import RK4, SOLVERS, dense_weights, rk_step, stage_table
+from ddts_jax.solving._rk import RK4, SOLVERS, dense_weights, rk_step, stage_table
 
 # a damped oscillator and a decaying pair: eigenvalues -0.5 +- 3j, -1, -2 (not normal)
 M = np.array([[-0.5, 3.0, 0.2, 0.0], [-3.0, -0.5, 0.0, 0.1], [0.0, 0.0, -1.0, 0.7],

@@ -22,8 +22,8 @@ from scipy import signal
 from scipy.integrate import solve_ivp
 
 import ddts_jax
-from ddts_jax._params import set_value
-from ddts_jax._servo import (
+from ddts_jax.model._params import set_value
+from ddts_jax.model._servo import (
     FilterOut,
     command_signal,
     lead_lag,

@@ -7,9 +7,9 @@ import pytest
 from scipy import signal as sps
 
 import ddts_jax
-from ddts_jax import _signals as sig
 from ddts_jax._errors import ParameterError
 from ddts_jax.io import load_command, save_command
+from ddts_jax.model import _signals as sig
 
 X0 = np.array([-2.69, 0, 0, 0, 0, 0])
 
@@ -115,7 +115,7 @@ def test_multisine_lines_slope_and_crest_factor():
 
 def test_files_round_trip_and_params_lists_the_keys(tmp_path, capsys):
     for name, c in _commands(tmp_path).items():
-        assert ddts_jax._commands.command_type_name(c) == name
+        assert ddts_jax.model._commands.command_type_name(c) == name
         out = tmp_path / f"saved_{name}.toml"
         save_command(c, out)
         back = load_command(out)

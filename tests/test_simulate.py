@@ -18,7 +18,7 @@ from scipy.integrate import solve_ivp
 
 import ddts_jax
 from ddts_jax import State, StaticCommand
-from ddts_jax._status import Status
+from ddts_jax.solving._status import Status
 
 STATUS_OK, STATUS_STROKE = Status.OK, Status.STROKE
 
@@ -440,7 +440,7 @@ def test_fixed_step_option(params, command):
 def test_field_as_own_computation_equals_vector_field(params, command, y0):
     """`simulate` evaluates the field through a cond (a separate XLA computation, for
     speed) with the plain field's derivative rule: same values, same JVP, NaN for t = NaN."""
-    from ddts_jax._fast_field import field_own_computation as _field_own_computation
+    from ddts_jax.solving._fast_field import field_own_computation as _field_own_computation
 
     rng = np.random.default_rng(3)
     y = jax.tree.map(lambda x: x * (1 + 1e-3 * rng.standard_normal(x.shape)), y0)

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 import ddts_jax
-from ddts_jax import _segments
-from ddts_jax._options import SolverOptions
-from ddts_jax._status import Status
+from ddts_jax.solving import _segments
+from ddts_jax.solving._options import SolverOptions
+from ddts_jax.solving._status import Status
 
 T = 0.05
 

@@ -299,7 +299,7 @@ def test_core_claims_are_exclusive_and_within_the_given_cores(tmp_path):
     passed are considered, None when all are held; closing the claim frees the core."""
     import os
 
-    from ddts_jax import _workers
+    from ddts_jax.runtime import _workers
 
     before = list(_workers._CLAIMS)
     try:
@@ -319,7 +319,7 @@ def test_core_claims_are_exclusive_and_within_the_given_cores(tmp_path):
 
 _MASKED_WORKER = """
 import json, multiprocessing, os, sys
-from ddts_jax._workers import init_worker
+from ddts_jax.runtime._workers import init_worker
 os.sched_setaffinity(0, {int(sys.argv[1])})
 init_worker("", multiprocessing.Value("i", 0), tuple(json.loads(sys.argv[2])), None)
 print(json.dumps(sorted(os.sched_getaffinity(0))))
@@ -348,7 +348,7 @@ def test_a_worker_is_pinned_inside_its_affinity_mask(tmp_path):
 def test_dask_workers_extend_the_users_xla_flags(monkeypatch):
     import os
 
-    from ddts_jax._workers import WORKER_XLA_FLAGS
+    from ddts_jax.runtime._workers import WORKER_XLA_FLAGS
     from ddts_jax.sweep._engines import dask_worker_env
 
     monkeypatch.setenv("XLA_FLAGS", "--xla_dump_to=/tmp/x")
@@ -375,7 +375,7 @@ def test_worker_initializer_runs_its_warm_up_and_survives_a_failing_one(monkeypa
     (it would break the pool), the first chunk meets the error again and reports it."""
     import types
 
-    from ddts_jax._workers import init_worker
+    from ddts_jax.runtime._workers import init_worker
 
     monkeypatch.setenv("XLA_FLAGS", "")
     ns = types.SimpleNamespace(called=False)

@@ -1,4 +1,4 @@
-"""The settings of ddts_jax's own processes (`ddts_jax/_workers.py`), shown in effect: the
+"""The settings of ddts_jax's own processes (`ddts_jax/runtime/_workers.py`), shown in effect: the
 project's XLA flags are read even behind a user's stray `XLA_FLAGS` token, single-kernel loops
 appear in the compiled text of the `ddts simulate` process and only there, a `main` called
 from Python and the library change nothing of the caller's process, and a forward solve
@@ -16,14 +16,14 @@ import sys
 import jax.numpy as jnp
 import numpy as np
 
-from ddts_jax._workers import (
+from ddts_jax.cli import build_parser
+from ddts_jax.runtime._workers import (
     SINGLE_KERNEL_LOOPS,
     SWEEP_WORKER_XLA_FLAGS,
     WORKER_XLA_FLAGS,
     own_process_environment,
     xla_flags_first,
 )
-from ddts_jax.cli import build_parser
 
 #: a user's XLA_FLAGS with a token XLA does not parse (this project's own before issue 21):
 #: every flag after the token is silently ignored
@@ -193,7 +193,7 @@ def test_small_sum_is_a_sum_with_sum_derivatives():
     import jax
     from jax.test_util import check_grads
 
-    from ddts_jax._linalg import rows_weighted_sum, small_sum
+    from ddts_jax.model._linalg import rows_weighted_sum, small_sum
 
     x = jnp.asarray(np.random.default_rng(1).normal(size=(6, 3)))
     for axis in (0, 1, -1):
@@ -225,7 +225,7 @@ def test_components_are_slices_with_stack_transposes():
     import jax
     from jax.test_util import check_grads
 
-    from ddts_jax._linalg import components, entries
+    from ddts_jax.model._linalg import components, entries
 
     x = jnp.asarray(np.random.default_rng(3).normal(size=(6, 3)))
     for axis in (0, 1, -1):
@@ -256,7 +256,7 @@ def test_vector_field_reverse_mode_has_no_pads():
     import jax
 
     import ddts_jax as d
-    from ddts_jax._vector_field import vector_field
+    from ddts_jax.model._vector_field import vector_field
 
     p, c = d.load_params(), d.load_command()
     y = d.initial_state(p, c)
@@ -281,7 +281,7 @@ def test_spd_solve_and_its_derivatives_against_numpy_and_finite_differences():
     import jax
     from jax.test_util import check_grads
 
-    from ddts_jax._linalg import cho_solve_spd
+    from ddts_jax.model._linalg import cho_solve_spd
 
     rng = np.random.default_rng(4)
     A = rng.normal(size=(6, 6))

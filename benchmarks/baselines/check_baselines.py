@@ -24,8 +24,8 @@ from scipy.integrate import solve_ivp
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-import numpy_model as nm  # noqa: E402
 import numba_model as nb  # noqa: E402
+import numpy_model as nm  # noqa: E402
 from numba import njit  # noqa: E402
 
 # the repository's copies of the facility and command files (benchmarks/baselines -> root)

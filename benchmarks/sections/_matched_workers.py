@@ -50,7 +50,7 @@ def _controller_patch(kind):
 
 def _build(spec, d, jax, jnp, t1, batch: bool):
     """(fn(params, command, f) -> (leg-length array, steps), description)."""
-    import ddts_jax._fixed_batch as fb
+    import ddts_jax.solving._fixed_batch as fb
 
     kind = spec["kind"]
     if kind == "sim":

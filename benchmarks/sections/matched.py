@@ -17,7 +17,7 @@ from ._matched_workers import T_ACC, T_TP, w_accuracy, w_scipy, w_tp
 B_PROC = 512
 N_PROC = 2
 ROUNDS = 3
-BASE_FLAGS = PAIR_XLA_FLAGS  # the sweep workers' flags (ddts_jax/_workers.py): each variant
+BASE_FLAGS = PAIR_XLA_FLAGS  # the sweep workers' flags (ddts_jax/runtime/_workers.py): each variant
 # below adds its flag after them, and every token is a flag, so each variant is in effect
 NUMBA_RK4_DT = 3.6e-3
 

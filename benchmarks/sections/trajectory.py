@@ -82,8 +82,8 @@ def section(ctx: dict) -> dict:
     log(f"trajectory pinned: {p['wall_s']['median'] * 1e3:.1f} ms median")
     r["pinned"] = p
     # `ddts simulate`'s setting for one trajectory: the solver loop as one XLA kernel
-    # (ddts_jax/_workers.py, SINGLE_KERNEL_LOOPS), unpinned as `ddts simulate` runs
-    from ddts_jax._workers import SINGLE_KERNEL_LOOPS
+    # (ddts_jax/runtime/_workers.py, SINGLE_KERNEL_LOOPS), unpinned as `ddts simulate` runs
+    from ddts_jax.runtime._workers import SINGLE_KERNEL_LOOPS
 
     for key, wargs in (("single_kernel", {}),
                        ("lean_tsit5_single_kernel", {"lean": {"method": "tsit5",

@@ -6,14 +6,23 @@ Prints one JSON line: d loss / d hydraulics.K_c by AD (reverse or forward mode).
 Compare the same MODE with and without
 XLA_FLAGS=--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000
 """
-import json, os, sys, time
-import jax, jax.numpy as jnp, numpy as np
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
 jax.config.update("jax_enable_x64", True)
-import diffrax, optimistix as optx
+import diffrax
+import optimistix as optx
+
 import ddts_jax as d
-import ddts_jax._simulate as dsim
-from ddts_jax._fast_field import scaled_field, to_scaled, from_scaled
-from ddts_jax._channels import output_channels
+import ddts_jax.solving._simulate as dsim
+from ddts_jax.solving._channels import output_channels
+from ddts_jax.solving._fast_field import from_scaled, scaled_field, to_scaled
 
 mode = sys.argv[1]
 T = float(sys.argv[2]) if len(sys.argv) > 2 else 0.3

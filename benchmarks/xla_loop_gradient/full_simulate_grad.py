@@ -1,8 +1,15 @@
 """Does reverse mode through simulate come out wrong with single-kernel loops in effect?"""
-import json, os, sys
-import jax, jax.numpy as jnp, numpy as np
+import json
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
 jax.config.update("jax_enable_x64", True)
 import ddts_jax as d
+
 p, c = d.load_params(), d.load_command()
 T = 0.3
 def loss(q):

@@ -1,10 +1,17 @@
 """Simple diffrax ODE, reverse-mode gradient, RecursiveCheckpointAdjoint with few checkpoints
 (forces the recompute path of equinox's checkpointed_while_loop).
 usage: python ode_ckpt.py CHECKPOINTS [N] [event]"""
-import json, os, sys
-import jax, jax.numpy as jnp
+import json
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+
 jax.config.update("jax_enable_x64", True)
-import diffrax, optimistix as optx
+import diffrax
+import optimistix as optx
+
 C = int(sys.argv[1]); N = int(sys.argv[2]) if len(sys.argv) > 2 else 90
 use_event = "event" in sys.argv
 def solve(k):

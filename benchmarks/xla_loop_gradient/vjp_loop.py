@@ -3,11 +3,18 @@ No diffrax.  usage: python vjp_loop.py KIND [n] [dt]
 KIND: scan (lax.fori_loop fixed trip -> scan; reverse via scan transpose)
       while_ckpt (equinox checkpointed_while_loop, as diffrax uses)
       fwd (jax.jvp through the scan)"""
-import json, os, sys, time
-import jax, jax.numpy as jnp
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+
 jax.config.update("jax_enable_x64", True)
 import ddts_jax as d
-from ddts_jax._fast_field import scaled_field, to_scaled
+from ddts_jax.solving._fast_field import scaled_field, to_scaled
+
 kind = sys.argv[1]; n = int(sys.argv[2]) if len(sys.argv) > 2 else 300
 dt = float(sys.argv[3]) if len(sys.argv) > 3 else 1e-6
 p, c = d.load_params(), d.load_command()

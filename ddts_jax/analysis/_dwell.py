@@ -32,7 +32,7 @@ frequency under `jax.vmap` (rtol from `options`), the same grid and fit.
 A failed member (stroke limit, non-finite state, no equilibrium) raises `RuntimeError`
 naming its frequency and the reason.  The compiled program is kept per (B, t1, step, rate)
 in the process and, with the CLI's compilation cache, exported to disk
-(`ddts_jax._export.on_disk`): a later process loads it instead of tracing it.
+(`ddts_jax.runtime._export.on_disk`): a later process loads it instead of tracing it.
 """
 
 from __future__ import annotations
@@ -41,8 +41,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._commands import ExternalLoad, SineCommand
-from .._step_table import step_for_accuracy
+from ..model._commands import ExternalLoad, SineCommand
+from ..solving._step_table import step_for_accuracy
 
 #: the gain accuracy the default step is chosen for (module docs), dB
 GAIN_ACCURACY_DB = 1e-3
@@ -96,7 +96,7 @@ def _fit_all(t, pose, center, f, t1, window, periods, amplitude):
 
 
 def _raise_failed(f, status) -> None:
-    from .._status import Status
+    from ..solving._status import Status
 
     status = np.asarray(status)
     bad = np.flatnonzero(status != 0)
@@ -117,11 +117,11 @@ def _program(B: int, t1: float, dt: float, rate: float):
         return _PROGRAMS[key]
     import equinox as eqx
 
-    from .._equilibrium import equilibrium
-    from .._fixed_batch import fixed_step_batch
-    from .._segments import sample_times
-    from .._status import Status
-    from .._export import on_disk
+    from ..model._equilibrium import equilibrium
+    from ..runtime._export import on_disk
+    from ..solving._fixed_batch import fixed_step_batch
+    from ..solving._segments import sample_times
+    from ..solving._status import Status
 
     ts = sample_times(0.0, t1, rate)
 
@@ -161,7 +161,7 @@ def _dwell_fixed(params, center, k, amplitude, f, t1, dt, rate):
 
 
 def _dwell_adaptive(params, center, k, amplitude, f, t1, rate, options):
-    from .._simulate import simulate
+    from ..solving._simulate import simulate
 
     cmds = dwell_commands(center, k, amplitude, f, ExternalLoad.none())
 

@@ -16,9 +16,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .._commands import POSE_NAMES, AbstractCommand
-from .._options import SolverOptions, resolve_options
-from .._params import Params
+from ..model._commands import POSE_NAMES, AbstractCommand
+from ..model._params import Params
+from ..solving._options import SolverOptions, resolve_options
 from ._dwell import ENGINES as ENGINES
 from ._dwell import dwell_commands as dwell_commands
 from ._dwell import dwell_response

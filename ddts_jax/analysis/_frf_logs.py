@@ -24,8 +24,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .._commands import POSE_NAMES
 from .._errors import InputError
+from ..model._commands import POSE_NAMES
 
 LEG_OUT = tuple(f"l_p_{i}" for i in range(1, 7))
 LEG_IN = tuple(f"l_c_{i}" for i in range(1, 7))
@@ -139,7 +139,7 @@ def _signals(log, params, skip: float):
     import jax
     import jax.numpy as jnp
 
-    from .._kinematics import actuator_lengths
+    from ..model._kinematics import actuator_lengths
 
     t = log.t
     sel = t >= log.t0 + skip
@@ -256,8 +256,8 @@ def model_frf(params, pose, frequency_hz, group: str = "pose", *, friction_band:
     import jax
     import jax.numpy as jnp
 
-    from .._commands import ExternalLoad, StaticCommand
-    from .._kinematics import actuator_lengths
+    from ..model._commands import ExternalLoad, StaticCommand
+    from ..model._kinematics import actuator_lengths
     from ._linearize import linearize
 
     pose = jnp.asarray(pose, dtype=jnp.float64)

@@ -24,12 +24,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._commands import POSE_NAMES, AbstractCommand, ExternalLoad
-from .._equilibrium import initial_state
-from .._kinematics import actuator_lengths
-from .._params import Params, set_value
-from .._state import LAYOUT, N_STATES, State
-from .._vector_field import vector_field
+from ..model._commands import POSE_NAMES, AbstractCommand, ExternalLoad
+from ..model._equilibrium import initial_state
+from ..model._kinematics import actuator_lengths
+from ..model._params import Params, set_value
+from ..model._state import LAYOUT, N_STATES, State
+from ..model._vector_field import vector_field
 
 
 class HeldCommand(AbstractCommand):
@@ -211,8 +211,8 @@ def linearize(
     **Returns:** a `LinearModel`.  Raises `ValueError` if the commanded pose is outside the
     stroke limits.
     """
-    from .._dynamics import mass_matrix
-    from .._kinematics import actuator_frames, body_rates, rotation_matrix
+    from ..model._dynamics import mass_matrix
+    from ..model._kinematics import actuator_frames, body_rates, rotation_matrix
 
     if not friction_band:
         params = without_friction_band(params)

@@ -103,9 +103,9 @@ def valve_loops(params, command, t0: float = 0.0, *, friction_band: bool = True)
     import jax
     import jax.numpy as jnp
 
-    from .._actuator import volumes
-    from .._state import LAYOUT, State
-    from .._vector_field import evaluate
+    from ..model._actuator import volumes
+    from ..model._state import LAYOUT, State
+    from ..model._vector_field import evaluate
     from ._linearize import HeldCommand, linearize, without_friction_band
 
     if not friction_band:
@@ -130,7 +130,7 @@ def valve_loops(params, command, t0: float = 0.0, *, friction_band: bool = True)
             b[flat_index[start["Qdot0"] + i], i] = float(sv.omega_v) ** 2 * float(sv.K_g)
     else:
         y = State.from_flat(x_eq)
-        from .._kinematics import actuator_frames, rotation_matrix
+        from ..model._kinematics import actuator_frames, rotation_matrix
 
         frames = actuator_frames(params, y.r_I, rotation_matrix(y.euler))
         V1, V2 = (np.asarray(v) for v in volumes(params.hydraulics, params.actuator,

@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .._commands import POSE_NAMES
+from ..model._commands import POSE_NAMES
 from ._linearize import LinearModel
 
 #: `modes.csv` columns, in order.
@@ -173,9 +173,9 @@ def oil_column_modes(params, pose) -> tuple[np.ndarray, np.ndarray]:
     import jax.numpy as jnp
     from scipy.linalg import eigh
 
-    from .._actuator import oil_column_stiffness
-    from .._dynamics import table_block
-    from .._kinematics import actuator_frames, rotation_matrix
+    from ..model._actuator import oil_column_stiffness
+    from ..model._dynamics import table_block
+    from ..model._kinematics import actuator_frames, rotation_matrix
 
     pose = jnp.asarray(pose, dtype=jnp.float64)
     frames = actuator_frames(params, pose[:3], rotation_matrix(pose[3:]))
@@ -189,7 +189,7 @@ def oil_column_modes(params, pose) -> tuple[np.ndarray, np.ndarray]:
 def open_loop(params):
     """The facility with the loop opened and the valve blocked: K_g = 0 (Q0 = 0), no valve
     leakage or piston leakage (K_c = C_p = 0): what eig(K_h, M) describes, plus damping."""
-    from .._params import set_value
+    from ..model._params import set_value
 
     for key in ("servo.K_g", "hydraulics.K_c", "hydraulics.C_p"):
         params = set_value(params, key, 0.0)

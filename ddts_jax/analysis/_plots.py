@@ -6,7 +6,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .._commands import POSE_NAMES
+from ..model._commands import POSE_NAMES
 
 
 def _fig(w, h):

@@ -8,9 +8,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._commands import POSE_NAMES, ExternalLoad, StaticCommand
-from .._equilibrium import static_pressures
-from .._params import Params
+from ..model._commands import POSE_NAMES, ExternalLoad, StaticCommand
+from ..model._equilibrium import static_pressures
+from ..model._params import Params
 
 
 class Workspace(eqx.Module):

@@ -91,7 +91,7 @@ def build_parser() -> Parser:
 
 def own_process_settings(single_kernel_loops: bool) -> None:
     """The `ddts` process's own environment (module docs), before it imports JAX."""
-    from .._workers import SINGLE_KERNEL_LOOPS, own_process_environment
+    from ..runtime import SINGLE_KERNEL_LOOPS, own_process_environment
 
     os.environ.update(own_process_environment(SINGLE_KERNEL_LOOPS if single_kernel_loops else ""))
     # XLA:CPU (jaxlib 0.10) logs two spurious error lines for every entry it loads from the

@@ -145,19 +145,19 @@ def add_params_command(parser: argparse.ArgumentParser, *, command_help: str | N
 def check_params_command(args: argparse.Namespace) -> None:
     """Check the `--params` and `--command` files without importing JAX (a bad file is an
     `InputError` naming file, key and value: exit 2, before any compile)."""
-    from .. import _schema
+    from ..model import check_command_file, check_params_file
 
     if getattr(args, "params", None) is not None:
-        _schema.check_params_file(args.params)
+        check_params_file(args.params)
     commands = getattr(args, "command", None)
     for path in commands if isinstance(commands, list) else [commands]:
         if path is not None:
-            _schema.check_command_file(path)
+            check_command_file(path)
 
 
 def check_keys(keys, flag: str) -> None:
     """Unknown dotted parameter keys (`--vary`, `--fit`) are bad input, with a suggestion."""
-    from .._schema import split_key
+    from ..model import split_key
 
     for key in keys:
         try:
@@ -174,7 +174,7 @@ def start_library() -> None:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from .._cache import CLI_MIN_COMPILE_TIME_S, enable_compilation_cache
+    from ..runtime import CLI_MIN_COMPILE_TIME_S, enable_compilation_cache
 
     enable_compilation_cache(min_compile_time_s=CLI_MIN_COMPILE_TIME_S)
 

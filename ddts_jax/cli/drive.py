@@ -213,9 +213,9 @@ def run(args: argparse.Namespace) -> int:
 
     import tomli_w
 
-    from .._commands import TableCommand
     from ..drive import DriveLimits, format_errors, iterate
     from ..io import command_to_dict, load_params, read_pose_table
+    from ..model import TableCommand
 
     t, poses = read_pose_table(args.target)  # InputError naming the file: exit 2
     if abs(float(t[0])) > 1e-12:
@@ -321,9 +321,9 @@ def _run_step(args, axes) -> int:
 
     import tomli_w
 
-    from .._commands import TableCommand
     from ..drive import step
     from ..io import command_to_dict, load_params, read_pose_table
+    from ..model import TableCommand
 
     t, poses = read_pose_table(args.target)  # InputError naming the file: exit 2
     if abs(float(t[0])) > 1e-12:

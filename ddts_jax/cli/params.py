@@ -61,31 +61,41 @@ def _format(value) -> str:
 def _rows(args: argparse.Namespace):
     from importlib import resources
 
-    from .. import _schema
+    from ..model import (
+        COMMAND_KEYS,
+        EXTERNAL_KEYS,
+        MODEL_KEYS,
+        NUMERIC_KEYS,
+        OPTIONAL_KEYS,
+        Key,
+        check_command_file,
+        check_params_file,
+        read_toml,
+    )
 
     data = Path(str(resources.files("ddts_jax").joinpath("data")))
     if args.command_keys:
         path = args.command or data / "command_sine.toml"
-        checked = _schema.check_command_file(path)
-        raw = _schema.read_toml(path)
+        checked = check_command_file(path)
+        raw = read_toml(path)
         values = {**raw.get("command", {}),
                   **{f"external.{k}": v for k, v in raw.get("external", {}).items()}}
         values.setdefault("external.F_ext", checked.F_ext)
         values.setdefault("external.M_ext", checked.M_ext)
         values.setdefault("external.omega_F", checked.omega_F)
-        rows = [(f"command.{k}", values.get(k), spec) for k, spec in _schema.COMMAND_KEYS.items()]
+        rows = [(f"command.{k}", values.get(k), spec) for k, spec in COMMAND_KEYS.items()]
         rows += [(f"external.{k}", values.get(f"external.{k}"), spec)
-                 for k, spec in _schema.EXTERNAL_KEYS.items()]  # fmt: skip
+                 for k, spec in EXTERNAL_KEYS.items()]  # fmt: skip
         if checked.kind in ("multisine", "random"):  # its lines, RMS and crest factor
             from ..io import load_command
 
-            rows.append(("# signal", load_command(path).describe(), _schema.Key("", "")))
+            rows.append(("# signal", load_command(path).describe(), Key("", "")))
         return path, rows
     path = args.params or data / "ddts_reference.toml"
-    values = _schema.check_params_file(path)
-    rows = [(f"model.{k}", values["model"][k], spec) for k, spec in _schema.MODEL_KEYS.items()]
-    for section, keys in _schema.NUMERIC_KEYS.items():
-        opt = _schema.OPTIONAL_KEYS.get(section, {})
+    values = check_params_file(path)
+    rows = [(f"model.{k}", values["model"][k], spec) for k, spec in MODEL_KEYS.items()]
+    for section, keys in NUMERIC_KEYS.items():
+        opt = OPTIONAL_KEYS.get(section, {})
         for k, spec in {**keys, **opt}.items():
             rows.append((f"{section}.{k}", values[section].get(k), spec))
     return path, rows
@@ -94,7 +104,7 @@ def _rows(args: argparse.Namespace):
 def _suggest(filters, keys) -> str:
     """` (did you mean 'beta_e'?)` for the key name (or section) closest to one of
     `filters`, or `""`."""
-    from .._schema import did_you_mean
+    from ..model import did_you_mean
 
     names = sorted({part for key in keys for part in key.split(".")} | set(keys))
     for text in filters:

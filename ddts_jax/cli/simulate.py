@@ -141,7 +141,7 @@ def _run(args: argparse.Namespace) -> int:
     if int(sol.status) != Status.OK:
         return _failed(args, sol, params, title)
     if getattr(params.hydraulics, "p_s", None) is not None:
-        from .._outputs import format_pressure_excursions, pressure_excursions, supply_pressure
+        from ..solving import format_pressure_excursions, pressure_excursions, supply_pressure
 
         p_s = supply_pressure(params)
         for line in format_pressure_excursions(pressure_excursions(sol, p_s), p_s):
@@ -166,7 +166,7 @@ def _run(args: argparse.Namespace) -> int:
 def _end_time(t1: float | None, command) -> float:
     """`--t1`, or its default: the last time of a tabulated command, else DEFAULT_T1.  A
     `--t1` past a table's end warns (the command holds its last pose after it)."""
-    from .._commands import TableCommand
+    from ..model import TableCommand
 
     if not isinstance(command, TableCommand):
         return DEFAULT_T1 if t1 is None else t1
@@ -185,8 +185,8 @@ def _failed(args, sol, params, title: str) -> int:
     failure and their plot (so that no file of an earlier run is left beside them)."""
     import numpy as np
 
-    from .._outputs import format_stroke_failure, stroke_failure
     from ..io import results_table, write_table
+    from ..solving import format_stroke_failure, stroke_failure
 
     t_end = float(sol.t_end)
     legs = format_stroke_failure(stroke_failure(sol, params), at=t_end)

@@ -169,7 +169,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _check_accuracy(args: argparse.Namespace) -> None:
     """`--accuracy` against the step table and the adaptive-only flags (no JAX needed)."""
-    from .._step_table import step_for_accuracy
+    from ..solving import step_for_accuracy
 
     for flag, given in (("--shared-step", args.shared_step), ("--rtol", args.rtol is not None),
                         ("--max-steps", args.max_steps is not None)):  # fmt: skip

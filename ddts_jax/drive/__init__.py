@@ -17,11 +17,11 @@ from ._frf import frequencies as frequencies
 from ._frf import frf_inverse as frf_inverse
 from ._frf import regularised_inverse as regularised_inverse
 from ._grid import SplineMap as SplineMap
+from ._grid import axes_indices as axes_indices
+from ._grid import error_weights as error_weights
 from ._grid import knot_grid as knot_grid
 from ._iterate import METHODS as METHODS
 from ._iterate import DriveResult as DriveResult
-from ._grid import axes_indices as axes_indices
-from ._grid import error_weights as error_weights
 from ._iterate import iterate as iterate
 from ._iterate import peak_error as peak_error
 from ._limits import LIMIT_NAMES as LIMIT_NAMES

@@ -24,8 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float
 
-from .._commands import AbstractCommand
-from .._params import Params
+from ..model._commands import AbstractCommand
+from ..model._params import Params
 
 
 def taper(f: np.ndarray, f_pass: float, f_stop: float) -> np.ndarray:

@@ -24,8 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._params import Params
-from .._simulate import simulate
+from ..model._params import Params
+from ..solving._simulate import simulate
 from ._grid import SplineMap
 
 

@@ -17,8 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._commands import POSE_NAMES, AbstractCommand, ExternalLoad, TableCommand
 from .._errors import InputError
+from ..model._commands import POSE_NAMES, AbstractCommand, ExternalLoad, TableCommand
 
 
 def knot_grid(t1: float, knot_spacing: float) -> np.ndarray:

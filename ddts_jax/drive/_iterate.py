@@ -25,11 +25,11 @@ from collections.abc import Callable, Sequence
 import jax.numpy as jnp
 import numpy as np
 
-from .._commands import POSE_NAMES, AbstractCommand, TableCommand
 from .._errors import InputError
-from .._params import Params
-from .._simulate import sample_times, simulate
-from .._status import Status
+from ..model._commands import POSE_NAMES, AbstractCommand, TableCommand
+from ..model._params import Params
+from ..solving._simulate import sample_times, simulate
+from ..solving._status import Status
 from ._enforce import deepen, limit_motion
 from ._enforce import mask as enforce_mask
 from ._frf import closed_loop_frf, frequencies, frf_inverse

@@ -19,12 +19,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._channels import nearer_end_is_lower, stroke_bounds, stroke_margins
-from .._commands import AbstractCommand
 from .._errors import InputError
-from .._kinematics import leg_commands
-from .._params import Params
-from .._status import Status
+from ..model._commands import AbstractCommand
+from ..model._kinematics import leg_commands
+from ..model._params import Params
+from ..solving._channels import nearer_end_is_lower, stroke_bounds, stroke_margins
+from ..solving._status import Status
 
 #: limit names, in the order they are checked.
 LIMIT_NAMES = ("stroke", "leg velocity", "pressure deviation", "command acceleration")

@@ -6,7 +6,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .._commands import POSE_NAMES
+from ..model._commands import POSE_NAMES
 from ._result import format_errors
 
 _UNIT = {n: ("mm" if i < 3 else "mrad") for i, n in enumerate(POSE_NAMES)}

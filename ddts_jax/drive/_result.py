@@ -10,7 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .._commands import POSE_NAMES, TableCommand
+from ..model._commands import POSE_NAMES, TableCommand
 from ._limits import DriveLimits, Failure, LimitViolation
 
 # --- error measures ------------------------------------------------------------------------

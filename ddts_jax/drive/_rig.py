@@ -29,9 +29,9 @@ from collections.abc import Sequence
 import jax.numpy as jnp
 import numpy as np
 
-from .._commands import POSE_NAMES, AbstractCommand, TableCommand
 from .._errors import InputError
-from .._params import Params
+from ..model._commands import POSE_NAMES, AbstractCommand, TableCommand
+from ..model._params import Params
 from ._enforce import mask as enforce_mask
 from ._frf import closed_loop_frf, frequencies, frf_inverse
 from ._grid import axes_indices, error_weights, sample_command, table_command, to_knots
@@ -189,7 +189,7 @@ def step(
     **Returns:** a `StepResult`.  Raises `InputError` for bad input (time base, columns,
     FRF band); a candidate that cannot be brought within the limits is `stopped`.
     """
-    from .._simulate import simulate
+    from ..solving._simulate import simulate
 
     names = {"drive": "the drive", "response": "the response", **(names or {})}
     limits = DriveLimits() if limits is None else limits

@@ -18,8 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._params import Params, get_value, set_value
-from .._simulate import simulate
+from ..model._params import Params, get_value, set_value
+from ..solving._simulate import simulate
 
 #: the keys perturbed by default, and by how much.
 ROBUST_KEYS = ("hydraulics.beta_e", "hydraulics.K_c", "friction.F_f")

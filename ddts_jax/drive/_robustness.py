@@ -7,9 +7,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .._commands import POSE_NAMES, AbstractCommand, TableCommand
-from .._params import Params
-from .._simulate import sample_times, simulate
+from ..model._commands import POSE_NAMES, AbstractCommand, TableCommand
+from ..model._params import Params
+from ..solving._simulate import sample_times, simulate
 from ._grid import sample_command, table_command
 from ._iterate import axes_indices, peak_error
 from ._limits import solution_failure

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._commands import TableCommand
+from ..model._commands import TableCommand
 
 
 def docking_target(

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .._status import Status
+from ..solving._status import Status
 from ._loss import (
     residuals_and_jacobian,
     residuals_jacobian_status,

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import SimulationError
-from .._status import Status
+from ..solving._status import Status
 
 
 class FitError(SimulationError):
@@ -33,8 +33,8 @@ class FitError(SimulationError):
 def failure_detail(problem, theta, index: int) -> str:
     """The legs that hit the stroke limit in log `index` at `theta` (one host-side solve;
     "" for any other status)."""
-    from .._outputs import format_stroke_failure, stroke_failure
-    from .._simulate import simulate
+    from ..solving._outputs import format_stroke_failure, stroke_failure
+    from ..solving._simulate import simulate
     from ._loss import params_at
 
     log = problem.logs[index]

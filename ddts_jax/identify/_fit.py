@@ -23,11 +23,11 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .._commands import AbstractCommand
 from .._errors import InputError, ParameterError
-from .._options import SolverOptions
-from .._params import Params, set_value, validate_params
-from .._status import Status
+from ..model._commands import AbstractCommand
+from ..model._params import Params, set_value, validate_params
+from ..solving._options import SolverOptions
+from ..solving._status import Status
 from ._logs import Log
 from ._loss import (
     build_problem,

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .._commands import POSE_NAMES, AbstractCommand, TableCommand
 from .._errors import InputError, one_line
-from .._schema import did_you_mean
+from ..model._commands import POSE_NAMES, AbstractCommand, TableCommand
+from ..model._schema import did_you_mean
 
 #: measurable channel groups: name -> the log columns of the group.
 CHANNEL_GROUPS: dict[str, tuple[str, ...]] = {

@@ -25,12 +25,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._commands import AbstractCommand
 from .._errors import InputError
-from .._options import UNSET, SolverOptions, resolve_options
-from .._params import Params, get_value, numeric_keys, set_value
-from .._schema import did_you_mean
-from .._simulate import simulate
+from ..model._commands import AbstractCommand
+from ..model._params import Params, get_value, numeric_keys, set_value
+from ..model._schema import did_you_mean
+from ..solving._options import UNSET, SolverOptions, resolve_options
+from ..solving._simulate import simulate
 from ._logs import (
     CHANNEL_GROUPS,
     DEFAULT_CHANNELS,

@@ -38,8 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .._commands import POSE_NAMES
 from .._errors import InputError, one_line
+from ..model._commands import POSE_NAMES
 from ._atomic import atomic_write, atomic_write_bytes
 
 #: column names of a result table, in order.

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import tomli_w
 
-from .._commands import (
+from ..model._commands import (
     AbstractCommand,
     ConstantVelocityCommand,
     ExternalLoad,
@@ -25,16 +25,16 @@ from .._commands import (
     TableCommand,
     command_type_name,
 )
-from .._params import Params, params_from_dict, params_to_dict, require_float64
-from .._schema import (
+from ..model._params import Params, params_from_dict, params_to_dict, require_float64
+from ..model._schema import (
     DELTA_KEYS,
     POSE_NAMES,
     RATE_KEYS,
     X0_KEYS,
     check_command_dict,
 )
-from .._schema import read_pose_table as read_pose_table
-from .._schema import read_toml as read_toml
+from ..model._schema import read_pose_table as read_pose_table
+from ..model._schema import read_toml as read_toml
 from ._atomic import atomic_write_bytes
 
 DEFAULT_PARAMS = "ddts_reference.toml"
@@ -74,7 +74,7 @@ def command_from_dict(
     external = ExternalLoad(F_ext=f(c.F_ext), M_ext=f(c.M_ext), omega_F=f(c.omega_F))
     num = c.numbers
     if c.signal is not None:
-        from .._signals import signal_from_values
+        from ..model._signals import signal_from_values
 
         return signal_from_values(c.kind, f([num[k] for k in X0_KEYS]), c.signal, external)
     if c.kind == "table":
@@ -111,7 +111,7 @@ def command_to_dict(command: AbstractCommand, table_file: str | None = None) -> 
             raise ValueError("saving a table command needs the name of its CSV file")
         out["file"] = table_file
     elif kind in ("chirp", "multisine", "random"):
-        from .._signals import signal_to_values
+        from ..model._signals import signal_to_values
 
         out.update(dict(zip(X0_KEYS, tolist(command.x0))))
         out.update(signal_to_values(command))

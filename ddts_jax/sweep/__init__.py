@@ -9,20 +9,20 @@ docs/sweep.md.
 
 import importlib as _importlib
 
-from .._metrics import Metric as Metric, Sample as Sample
+from ..solving._metrics import Metric as Metric
+from ..solving._metrics import Sample as Sample
 from ._chunk import ChunkRunner as ChunkRunner
 from ._margin_metrics import MARGIN_METRICS as MARGIN_METRICS
+from ._run import run_sweep as run_sweep
+from ._run import summary as summary
+from ._spec import BUILTIN_METRICS as BUILTIN_METRICS
+from ._spec import HISTORY_CHANNELS as HISTORY_CHANNELS
+from ._spec import SMOOTH_METRICS as SMOOTH_METRICS
+from ._spec import Distribution as Distribution
+from ._spec import SweepError as SweepError
+from ._spec import SweepSpec as SweepSpec
+from ._spec import parse_distribution as parse_distribution
 from ._store import PartStore as PartStore
-from ._run import run_sweep as run_sweep, summary as summary
-from ._spec import (
-    BUILTIN_METRICS as BUILTIN_METRICS,
-    HISTORY_CHANNELS as HISTORY_CHANNELS,
-    SMOOTH_METRICS as SMOOTH_METRICS,
-    Distribution as Distribution,
-    SweepError as SweepError,
-    SweepSpec as SweepSpec,
-    parse_distribution as parse_distribution,
-)
 
 
 def __getattr__(name: str):

@@ -26,18 +26,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._batch import simulate_batch
-from .._cache import CLI_MIN_COMPILE_TIME_S, enable_compilation_cache
-from .._equilibrium import equilibrium
 from .._errors import ParameterError
-from .._fixed_batch import fixed_step_batch
-from .._metrics import Metric, MetricSet
-from .._options import SolverOptions
-from .._params import params_to_dict, set_value
-from .._schema import check_physical, split_key
-from .._segments import sample_times
-from .._simulate import simulate
-from .._status import Status
+from ..model._equilibrium import equilibrium
+from ..model._params import params_to_dict, set_value
+from ..model._schema import check_physical, split_key
+from ..runtime._cache import CLI_MIN_COMPILE_TIME_S, enable_compilation_cache
+from ..solving._batch import simulate_batch
+from ..solving._fixed_batch import fixed_step_batch
+from ..solving._metrics import Metric, MetricSet
+from ..solving._options import SolverOptions
+from ..solving._segments import sample_times
+from ..solving._simulate import simulate
+from ..solving._status import Status
 from ._export import maybe_exported
 from ._margin_metrics import chunk_margins, margin_columns
 from ._spec import BUILTIN_METRICS, FALLBACK_CHUNK, FIXED_METHOD, SweepSpec
@@ -386,7 +386,7 @@ class ChunkRunner:
 
 
 def _n_times(spec: SweepSpec) -> int:
-    from .._simulate import sample_times
+    from ..solving._simulate import sample_times
 
     return len(sample_times(0.0, float(spec.t1), float(spec.rate)))
 

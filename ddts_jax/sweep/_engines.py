@@ -16,8 +16,8 @@ import os
 from collections.abc import Iterator, Sequence
 from typing import Any
 
-from .._cache import compilation_cache_dir
-from .._workers import (
+from ..runtime._cache import compilation_cache_dir
+from ..runtime._workers import (
     SINGLE_KERNEL_LOOPS,
     SWEEP_WORKER_XLA_FLAGS,
     available_cores,

@@ -4,7 +4,7 @@ the trace.
 JAX's persistent compilation cache keeps the *compiled* chunk function, but finds it by the
 lowered computation, so every process still traces and lowers the model first: 2-4 s for
 a chunk function (benchmarks/sweep_results.json, "vs_engine"), paid again by each worker of
-each sweep.  The generic store (`ddts_jax/_export.py`: key, versions, source hash, file
+each sweep.  The generic store (`ddts_jax/runtime/_export.py`: key, versions, source hash, file
 format, prune) keeps it in `<cache folder>/ddts_sweep_exports/`; a later process reads it
 (milliseconds), wraps it in `jax.jit` (a fraction of a second to lower) and the compile is
 a persistent-cache hit as before.  The results are those of the traced function (the
@@ -24,8 +24,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .._cache import compilation_cache_dir
-from .._export import (  # noqa: F401  (the sweep's names for the generic parts)
+from ..runtime._cache import compilation_cache_dir
+from ..runtime._export import (  # noqa: F401  (the sweep's names for the generic parts)
     MAX_EXPORTS,
     ExportedFunction,
     available,

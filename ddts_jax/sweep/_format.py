@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from .._commands import POSE_NAMES
 from .._units import param_unit
+from ..model._commands import POSE_NAMES
 from ._margin_metrics import MARGIN_DISPLAY, MARGIN_SI_UNITS
 
 _LENGTH = ("mm", 1e3)

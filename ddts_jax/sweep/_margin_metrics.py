@@ -70,8 +70,8 @@ def reduce_margins(rows) -> np.ndarray:
 
 def sample_margins(params, command, keys, values) -> np.ndarray:
     """The margin metrics of one sample: `params` with `keys` set to `values`."""
-    from .._params import set_value
     from ..analysis._margins import loop_margins
+    from ..model._params import set_value
 
     p = params
     for key, v in zip(keys, values):
@@ -86,7 +86,7 @@ def sample_margins(params, command, keys, values) -> np.ndarray:
 def chunk_margins(spec, params, command, values: np.ndarray, codes: np.ndarray) -> np.ndarray:
     """(rows, `len(MARGIN_METRICS)`) margins of a chunk's samples; NaN where the sample's
     status code is not ok (failed or not simulated)."""
-    from .._status import Status
+    from ..solving._status import Status
 
     out = np.full((len(values), len(MARGIN_METRICS)), np.nan)
     for i, row in enumerate(np.asarray(values, dtype=np.float64)):

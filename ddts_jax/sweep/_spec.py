@@ -18,13 +18,13 @@ from typing import Any
 import jax
 import numpy as np
 
-from .._channels import CHANNELS
-from .._commands import AbstractCommand
 from .._errors import InputError
-from .._metrics import BUILTIN_METRICS as BUILTIN_METRICS
-from .._metrics import Metric
-from .._params import Params, get_value, params_to_dict
-from .._schema import split_key
+from ..model._commands import AbstractCommand
+from ..model._params import Params, get_value, params_to_dict
+from ..model._schema import split_key
+from ..solving._channels import CHANNELS
+from ..solving._metrics import BUILTIN_METRICS as BUILTIN_METRICS
+from ..solving._metrics import Metric
 
 SAMPLERS = ("random", "lhs", "sobol")
 KINDS = ("uniform", "normal", "lognormal", "truncnormal", "grid")
@@ -304,7 +304,7 @@ class SweepSpec:
     def _check_accuracy(self) -> None:
         """The `accuracy` (fixed-step) mode: a positive number that the step table reaches,
         and none of the settings that only the adaptive solver has."""
-        from .._step_table import step_for_accuracy
+        from ..solving._step_table import step_for_accuracy
 
         acc = self.accuracy
         if isinstance(acc, bool) or not isinstance(acc, (int, float, np.floating)) \
@@ -354,7 +354,7 @@ class SweepSpec:
         """The step of the `accuracy` mode, s (`step_for_accuracy`); None when adaptive."""
         if self.accuracy is None:
             return None
-        from .._step_table import step_for_accuracy
+        from ..solving._step_table import step_for_accuracy
 
         return step_for_accuracy(self.accuracy, FIXED_METHOD)
 

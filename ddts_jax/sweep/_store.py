@@ -178,7 +178,7 @@ def _save_npy(tmp: str, array: np.ndarray) -> None:
 
 
 def history_channel_names(spec: SweepSpec) -> list[str]:
-    from .._commands import POSE_NAMES
+    from ..model._commands import POSE_NAMES
 
     names = []
     for c in spec.history_channels:
@@ -199,7 +199,7 @@ def write_histories_file(path, spec: SweepSpec, chunks, chunk_shape) -> None:
     with h5py.File(path, "w") as f:
         dset = f.create_dataset("histories", (spec.n_samples, n_t, n_c), dtype="f8",
                                 chunks=(min(spec.chunk, spec.n_samples), n_t, n_c))  # fmt: skip
-        from .._simulate import sample_times
+        from ..solving._simulate import sample_times
 
         t = sample_times(0.0, float(spec.t1), float(spec.rate))[:: spec.history_stride]
         f.create_dataset("t", data=t)

@@ -28,8 +28,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ..model._commands import POSE_NAMES
 from ._channels import CHANNELS, stroke_bounds, stroke_margins
-from ._commands import POSE_NAMES
 
 #: samples this close before `settle` count as after it (the sample grid's round-off)
 SETTLE_SLACK = 1e-12

@@ -13,7 +13,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ._errors import ParameterError
+from .._errors import ParameterError
 
 POSE_NAMES = ("x_I", "y_I", "z_I", "theta", "psi", "phi")
 POSE_UNITS = ("m", "m", "m", "rad", "rad", "rad")

@@ -24,8 +24,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._state import State
-from ._vector_field import vector_field
+from ..model._state import State
+from ..model._vector_field import vector_field
 
 __all__ = ["field_own_computation", "from_scaled", "scaled_field", "state_scale", "to_scaled"]
 

@@ -17,8 +17,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from .._errors import ParameterError
 from . import _signal_schema as _sig
-from ._errors import ParameterError
 
 
 class Key(NamedTuple):

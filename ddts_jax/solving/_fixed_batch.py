@@ -36,19 +36,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..model._commands import AbstractCommand
+from ..model._equilibrium import initial_state
+from ..model._params import Params
+from ..model._state import State
+from ..model._vector_field import vector_field
 from ._channels import CHANNELS as CHANNELS
 from ._channels import leg_lengths, output_channels, stroke_bounds, stroke_margins
-from ._commands import AbstractCommand
 from ._dense import points
-from ._equilibrium import initial_state
 from ._metrics import Metric, MetricSet
-from ._params import Params
 from ._rk import SOLVERS, rk_step
-from ._state import State
 from ._status import Status
 from ._step_table import STEP_TABLE as STEP_TABLE
 from ._step_table import step_for_accuracy as step_for_accuracy
-from ._vector_field import vector_field
 
 STATUS_OK, STATUS_STROKE, STATUS_NONFINITE = Status.OK, Status.STROKE, Status.NONFINITE
 

@@ -22,7 +22,14 @@ from jaxtyping import Array, Float
 from ._actuator import actuator_inertia, lateral_stiffness
 from ._kinematics import ActuatorFrames, cross
 from ._linalg import (
-    cho_solve_spd, components, entries, gram, matvec, rows_dot, rows_weighted_sum, small_sum,
+    cho_solve_spd,
+    components,
+    entries,
+    gram,
+    matvec,
+    rows_dot,
+    rows_weighted_sum,
+    small_sum,
 )
 from ._params import Params
 

@@ -12,18 +12,18 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from . import _export
+from .._errors import SimulationError
+from ..model._commands import AbstractCommand
+from ..model._equilibrium import NO_EQUILIBRIUM, equilibrium
+from ..model._params import Params
+from ..model._state import LAYOUT, State
+from ..runtime import _export
 from . import _segments
 from ._channels import STATE_CHANNELS, output_channels, state_channels
 from ._channels import stroke_margin as stroke_margin
-from ._commands import AbstractCommand
-from ._equilibrium import NO_EQUILIBRIUM, equilibrium
-from ._errors import SimulationError
 from ._fast_field import from_scaled, scaled_field, state_scale, to_scaled
 from ._options import DEFAULT_MAX_STEPS, UNSET, SolverOptions, resolve_options
-from ._params import Params
 from ._segments import sample_times
-from ._state import LAYOUT, State
 from ._status import Status, from_diffrax
 
 __all__ = ["DEFAULT_MAX_STEPS", "STATS_KEYS", "Solution", "sample_times", "simulate"]

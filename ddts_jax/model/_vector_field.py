@@ -16,15 +16,15 @@ from ._actuator import piston_force, pressure_rates
 from ._commands import AbstractCommand
 from ._dynamics import accelerations, bending_forces, table_forces
 from ._full_terms import extra_forces
-from ._linalg import components, entries, matvec, rows_dot
 from ._kinematics import (
     ActuatorFrames,
-    cross_components,
     actuator_frames,
+    cross_components,
     euler_rates,
     leg_commands,
     rotation_matrix,
 )
+from ._linalg import components, entries, matvec, rows_dot
 from ._params import Params
 from ._servo import command_signal, lead_lag, position_filter, pressure_feedback, servo_valve
 from ._state import State

@@ -9,9 +9,9 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float
 
+from .._errors import SimulationError
 from ._commands import AbstractCommand
 from ._dynamics import table_forces
-from ._errors import SimulationError
 from ._kinematics import actuator_frames, actuator_lengths, rotation_matrix
 from ._params import Params
 from ._state import State

@@ -27,11 +27,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..model._commands import AbstractCommand
+from ..model._params import Params
+from ..model._state import N_STATES, State
+from ..model._vector_field import vector_field
 from . import _segments
-from ._commands import AbstractCommand
 from ._fast_field import from_scaled, state_scale, to_scaled
 from ._options import UNSET, SolverOptions, resolve_options
-from ._params import Params
 from ._simulate import (
     STATS_KEYS,
     Solution,
@@ -45,9 +47,7 @@ from ._simulate import (
     stroke_margin,
     trim,
 )
-from ._state import N_STATES, State
 from ._status import Status, from_diffrax
-from ._vector_field import vector_field
 
 #: members per shared solve (`SolverOptions.chunk`)
 DEFAULT_CHUNK = SolverOptions().chunk

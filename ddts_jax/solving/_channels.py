@@ -26,8 +26,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from ._kinematics import actuator_frames, leg_commands, leg_vectors, rotation_matrix
-from ._linalg import rows_dot
+from ..model._kinematics import actuator_frames, leg_commands, leg_vectors, rotation_matrix
+from ..model._linalg import rows_dot
 
 #: every output channel, in `Solution` order
 CHANNELS: tuple[str, ...] = ("pose", "cmd_pose", "l_p", "ldot_p", "l_c", "p1", "p2", "dp")

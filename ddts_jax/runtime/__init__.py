@@ -1,0 +1,36 @@
+"""The runtime devices: the persistent compilation cache, exported programs, worker processes
+and XLA settings.
+
+Modules (private; the public names are re-exported from `ddts_jax`):
+
+- `_cache`: The persistent compilation cache: compiled solves kept on disk between
+  processes.
+- `_export`: Traced programs kept on disk (`jax.export`), so that a later process skips the
+  trace.
+- `_workers`: The settings of ddts_jax's own processes, set in one place: XLA's CPU flags,
+  equinox's error mode, one pinned core per worker.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+#: name -> module: what the command line (and other subpackages) use, imported on first use
+#: (no JAX at import: the command line reads the parameter schema before JAX starts)
+_EXPORTS: dict[str, str] = {
+    "CLI_MIN_COMPILE_TIME_S": "_cache",
+    "SINGLE_KERNEL_LOOPS": "_workers",
+    "enable_compilation_cache": "_cache",
+    "own_process_environment": "_workers",
+}
+
+
+def __getattr__(name: str) -> Any:
+    try:
+        module = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
