@@ -216,3 +216,28 @@ def test_no_module_over_500_lines():
     long = {name: n for name, path in _modules().items()
             if (n := len(path.read_text().splitlines())) > MAX_LINES}  # fmt: skip
     assert long == {}, f"modules over {MAX_LINES} lines: {long}"
+
+
+#: the package's layers, lowest first: a module may import only from its own layer or a
+#: lower one (README, "Development": dependencies run one way)
+LAYERS = (
+    ("_errors",), ("model",), ("_units",), ("runtime",), ("solving",), ("io",),
+    ("identify",), ("analysis",), ("drive", "sweep"), ("plots",), ("cli", "__main__", ""),
+)  # fmt: skip
+
+
+def _layer(module: str) -> int:
+    parts = module.split(".")
+    head = parts[1] if len(parts) > 1 else ""
+    return next(i for i, names in enumerate(LAYERS) if head in names)
+
+
+def test_dependencies_run_one_way_between_the_layers():
+    """model < runtime < solving < io < identify < analysis < drive, sweep < cli: no
+    import (in functions too) from a lower layer into a higher one."""
+    graph = _import_graph(_modules(dirs=("ddts_jax",)), functions=True)
+    # (the package itself, `ddts_jax`, is a leaf to import from: its __init__ imports
+    # nothing at module level; `__version__` and the names it loads on first use)
+    upward = sorted(f"{m} -> {d}" for m, deps in graph.items() for d in deps
+                    if d != "ddts_jax" and _layer(d) > _layer(m))  # fmt: skip
+    assert upward == [], upward
