@@ -36,7 +36,8 @@ import ddts_jax as d
 B, T1, ACC = 128, 2.0, 1e-6
 p, c = d.load_params(), d.load_command()
 scale = jnp.linspace(0.95, 1.05, B)
-ps = jax.vmap(lambda s: d.set_value(p, "hydraulics.beta_e", d.get_value(p, "hydraulics.beta_e") * s))(scale)
+beta = d.get_value(p, "hydraulics.beta_e")
+ps = jax.vmap(lambda s: d.set_value(p, "hydraulics.beta_e", beta * s))(scale)
 dt = d.step_for_accuracy(ACC)
 ts = np.arange(int(round(T1 * 1000)) + 1) / 1000.0
 f = jax.jit(lambda ps: d.fixed_step_batch(ps, c, T1, dt, metrics=True, metric_times=ts,
@@ -44,7 +45,8 @@ f = jax.jit(lambda ps: d.fixed_step_batch(ps, c, T1, dt, metrics=True, metric_ti
 t0 = time.perf_counter(); jax.block_until_ready(f(ps)); first = time.perf_counter() - t0
 runs = []
 for _ in range(3):
-    t0 = time.perf_counter(); m = jax.block_until_ready(f(ps)); runs.append(time.perf_counter() - t0)
+    t0 = time.perf_counter(); m = jax.block_until_ready(f(ps))
+    runs.append(time.perf_counter() - t0)
 n_steps = int(np.ceil(T1 / dt - 1e-9))
 print(json.dumps({"first_s": first, "run_s": runs, "dt": dt, "n_steps": n_steps,
                   "max_leg_error_mean": float(np.mean(np.asarray(m["max_leg_error"])))}))
