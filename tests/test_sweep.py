@@ -273,10 +273,13 @@ def _affinity(_):
     return sorted(os.sched_getaffinity(0))
 
 
-def test_worker_processes_are_pinned_one_per_core():
+def test_worker_processes_are_pinned_one_per_core(tmp_path, monkeypatch):
     """`--workers K` with K <= cores: each spawned worker runs on a core of its own."""
     import os
 
+    # the workers' core claims in a folder of this test's own (the claims are machine-wide:
+    # a sweep of another test running beside this one may hold the cores)
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
     from ddts_jax.sweep import _engines
 
     cores = sorted(os.sched_getaffinity(0))

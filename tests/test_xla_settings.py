@@ -19,7 +19,6 @@ import numpy as np
 from ddts_jax.cli import build_parser
 from ddts_jax.runtime._workers import (
     SINGLE_KERNEL_LOOPS,
-    SWEEP_WORKER_XLA_FLAGS,
     WORKER_XLA_FLAGS,
     own_process_environment,
     xla_flags_first,
@@ -79,62 +78,14 @@ def _loops(argv) -> bool:
 
 def test_only_verbs_without_reverse_mode_ask_for_it():
     identify = ["identify", "--log", "x.csv", "--fit", "table.m_T", "--out", "y.toml"]
-    for argv in (["simulate"], ["sweep", "--t1", "1", "--vary", "table.m_T=uniform:1:2",
-                                "--out", "s.pq"], ["freqresp"]):  # fmt: skip
+    for argv in (["simulate"], ["freqresp"]):
         assert _loops(argv) is True, argv
-    # Adam differentiates the loss in reverse mode through the solve; identification keeps
-    # the default compilation (`cli/identify.py`)
-    for argv in (identify, identify + ["--optimizer", "adam"], ["modes"], ["workspace"],
+    # Adam differentiates the loss in reverse mode through the solve; identification and
+    # sweeps keep the default compilation (`cli/identify.py`, `runtime/_workers.py`)
+    sweep = ["sweep", "--t1", "1", "--vary", "table.m_T=uniform:1:2", "--out", "s.pq"]
+    for argv in (identify, identify + ["--optimizer", "adam"], sweep, ["modes"], ["workspace"],
                  ["drive", "--target", "t.csv", "--out", "d.csv"]):
         assert _loops(argv) is False, argv
-
-
-def test_sweep_workers_get_single_kernel_loops():
-    from ddts_jax.sweep._engines import dask_worker_env
-
-    assert SWEEP_WORKER_XLA_FLAGS.split() == [WORKER_XLA_FLAGS, SINGLE_KERNEL_LOOPS]
-    assert dask_worker_env(2)["XLA_FLAGS"].startswith(SWEEP_WORKER_XLA_FLAGS)
-    assert dask_worker_env(1)["XLA_FLAGS"].startswith(SINGLE_KERNEL_LOOPS)
-
-
-_JACOBIANS = """
-import json, jax, numpy as np, ddts_jax as d, os
-from ddts_jax.identify import load_log
-from ddts_jax.identify._loss import (build_problem, initial_values,
-                                     residuals_jacobian_status, to_theta)
-from ddts_jax.io import save_results
-p, c = d.load_params(), d.load_command()
-sol = d.simulate(p, c, 0.15, rate=200.0)
-save_results(sol, "LOG")
-keys = ("hydraulics.beta_e", "friction.B_p", "servo.K_g")
-p0 = p
-for k, f in zip(keys, (1.2, 0.8, 1.1)):
-    p0 = d.set_value(p0, k, float(d.get_value(p0, k)) * f)
-problem, _ = build_problem([load_log("LOG")], p0, keys, channels=("l_p", "dp"))
-theta = to_theta(problem, initial_values(problem))
-r, J, status, _ = jax.jit(residuals_jacobian_status)(theta, problem)
-print(json.dumps({"r": np.asarray(r).tolist(), "J": np.asarray(J).tolist(),
-                  "status": np.asarray(status).tolist(),
-                  "flags": os.environ.get("XLA_FLAGS", "")}))
-"""
-
-
-def test_forward_mode_jacobians_agree_under_single_kernel_loops(tmp_path):
-    """A forward-mode Jacobian through the adaptive solve (identification's) is the same with
-    and without single-kernel loops (the setting gets *reverse* mode wrong with jaxlib
-    0.10.1: `benchmarks/xla_loop_gradient/`): the evidence that the sweep's per-sample
-    gradients (forward mode) may run under it."""
-    code = _JACOBIANS.replace("LOG", str(tmp_path / "log.csv"))
-    on = json.loads(_python(code, xla_flags=SINGLE_KERNEL_LOOPS))
-    off = json.loads(_python(code, xla_flags=""))
-    assert SINGLE_KERNEL_LOOPS in on["flags"] and off["flags"] == ""
-    assert on["status"] == off["status"] == [0]
-    J_on, J_off = np.asarray(on["J"]), np.asarray(off["J"])
-    # columns of very different scales (beta_e ~ 1e9 Pa): compare each column to its own size
-    scale = np.max(np.abs(J_off), axis=0)
-    assert np.all(scale > 0)
-    assert np.max(np.abs(J_on - J_off) / scale) < 1e-6
-    np.testing.assert_allclose(on["r"], off["r"], rtol=0, atol=1e-6 * np.max(np.abs(off["r"])))
 
 
 _CLI = """

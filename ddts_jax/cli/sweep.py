@@ -280,5 +280,4 @@ SUBCOMMAND = Subcommand(
     epilog=_EPILOG,
     add_arguments=_add_arguments,
     run=_run,
-    single_kernel_loops=True,  # forward solves; per-sample gradients by forward mode
 )

@@ -26,12 +26,13 @@ a process it is a guest in (a Python program that imports it).  Its *own* proces
     jaxlib 0.10.1, reverse-mode derivatives through an adaptive solve come out wrong under
     it (forward mode and fixed steps are right; the recomputing backward pass of
     `RecursiveCheckpointAdjoint` is needed to see it): `benchmarks/xla_loop_gradient/`.
-    So only what takes no reverse-mode derivative through a solve sets it: `ddts simulate`,
-    `ddts sweep` and its workers (`SWEEP_WORKER_XLA_FLAGS`; per-sample gradients by forward
-    mode) and `ddts freqresp`.  `tests/test_xla_settings.py` checks that a forward-mode
-    Jacobian through the adaptive solve agrees with and without it.  `ddts identify` keeps
-    the default: with it, the six-key fit of `benchmarks/latency.py` stopped on a plateau
-    (benchmarks/verb_loops_ab.py), which is not understood yet.
+    So only forward verbs set it: `ddts simulate` and `ddts freqresp` (its dwells).  Not
+    `ddts sweep`: its rows must not depend on the engine or the number of workers, and a
+    Python program's in-process sweep runs without it (the setting changes the rounding, so
+    an adaptive solve takes other steps: `tests/test_sweep.py` compares the engines bit for
+    bit); measured, it would gain 1.09x (`benchmarks/verb_loops_ab.json`).  Not `ddts
+    identify`: under it, the six-key fit of `benchmarks/latency.py` stopped on a plateau
+    (the same script's first run), which is not understood yet.
 - `EQX_ON_ERROR=nan`: diffrax checks its sample times with `eqx.error_if` on traced values;
   in equinox's default mode those are host callbacks, which JAX keeps out of the persistent
   compilation cache (`_cache.py`) and `jax.export` cannot serialize.  The project's sample
@@ -49,7 +50,6 @@ from pathlib import Path
 
 __all__ = [
     "SINGLE_KERNEL_LOOPS",
-    "SWEEP_WORKER_XLA_FLAGS",
     "WORKER_XLA_FLAGS",
     "available_cores",
     "claim_core",
@@ -65,11 +65,6 @@ WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false"
 SINGLE_KERNEL_LOOPS = (
     "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"
 )
-
-
-#: a sweep worker's flags: one XLA thread, and single-kernel loops (its solves are forward;
-#: its per-sample gradients forward mode, which the setting computes right)
-SWEEP_WORKER_XLA_FLAGS = f"{WORKER_XLA_FLAGS} {SINGLE_KERNEL_LOOPS}"
 
 
 def xla_flags_first(flags: str, existing: str | None) -> str:

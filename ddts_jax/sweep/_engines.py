@@ -18,8 +18,7 @@ from typing import Any
 
 from ..runtime._cache import compilation_cache_dir
 from ..runtime._workers import (
-    SINGLE_KERNEL_LOOPS,
-    SWEEP_WORKER_XLA_FLAGS,
+    WORKER_XLA_FLAGS,
     available_cores,
     init_worker,
     own_process_environment,
@@ -35,10 +34,10 @@ def dask_worker_env(workers: int) -> dict[str, str]:
     """The environment of a `LocalCluster`'s worker processes (ddts_jax's own:
     `_workers.own_process_environment`): the project's flags ahead of the user's
     `XLA_FLAGS`, one XLA thread per process when several share the cores
-    (`WORKER_XLA_FLAGS`), single-kernel loops (`SWEEP_WORKER_XLA_FLAGS`); this process's
-    environment is not changed."""
-    return own_process_environment(SWEEP_WORKER_XLA_FLAGS if workers > 1
-                                   else SINGLE_KERNEL_LOOPS)  # fmt: skip
+    (`WORKER_XLA_FLAGS`); this process's environment is not changed.  Not single-kernel
+    loops: a sample's row must not depend on the engine or the number of workers
+    (`_workers.py`)."""
+    return own_process_environment(WORKER_XLA_FLAGS if workers > 1 else "")
 
 
 def _cache_dir() -> str | None:
@@ -88,7 +87,7 @@ class ProcessPool:
             max_workers=self.workers,
             mp_context=ctx,
             initializer=init_worker,
-            initargs=(SWEEP_WORKER_XLA_FLAGS, ctx.Value("i", 0) if pin else None,
+            initargs=(WORKER_XLA_FLAGS, ctx.Value("i", 0) if pin else None,
                       tuple(cores) if pin else (), self.cache_dir,
                       ("ddts_jax.sweep._chunk", "warm_up", (self.key, self.spec_bytes))),
         )  # fmt: skip
