@@ -30,8 +30,17 @@ evaluation, small beside the six vector fields per step).
 frequency under `jax.vmap` (rtol from `options`), the same grid and fit.
 
 A failed member (stroke limit, non-finite state, no equilibrium) raises `RuntimeError`
-naming its frequency and the reason.  The compiled program is kept per (B, t1, step, rate)
-in the process and, with the CLI's compilation cache, exported to disk
+naming its frequency and the reason.
+
+One compiled program per structure, not per question (issue 20): the frequencies, the step,
+the number of steps and the output times are traced arguments (`solving/_fixed_padded.py`),
+and only their padded sizes are baked into the trace: the batch is padded to `bucket(B,
+MIN_MEMBERS)` members with copies of the last frequency, the steps to `bucket(n, MIN_STEPS)`
+(the padded steps are skipped, not integrated) and the output grid to `bucket(T,
+MIN_SAMPLES)` samples, all trimmed on the host.  So another --fmin/--fmax/--n, --settle or
+samples per period of the same sizes (the README's 30 frequencies, 0.5-50 Hz, 1 s settle:
+32 members, 16384 steps and samples) uses the same compiled program.  It is kept per
+structure in the process and, with the CLI's compilation cache, exported to disk
 (`ddts_jax.runtime._export.on_disk`): a later process loads it instead of tracing it.
 """
 
@@ -105,27 +114,36 @@ def _raise_failed(f, status) -> None:
         raise RuntimeError(f"dwell at {f[i]:g} Hz failed: {Status.text(status[i])}")
 
 
-#: compiled dwell programs of this process, by (B, t1, step, rate)
+#: the smallest padded sizes of a dwell program's batch, steps and output grid (`_structure`)
+MIN_MEMBERS, MIN_STEPS, MIN_SAMPLES = 4, 1024, 1024
+#: compiled dwell programs of this process, by structure (`_structure`)
 _PROGRAMS: dict = {}
 
 
-def _program(B: int, t1: float, dt: float, rate: float):
-    """fn(params, command, frequency_hz) -> (pose (B, T, 6), status (B,)): the dwells of one
-    `SineCommand` (its omega_c not used) at B frequencies."""
-    key = (B, t1, dt, rate)
-    if key in _PROGRAMS:
-        return _PROGRAMS[key]
+def _structure(B: int, n: int, layout) -> tuple:
+    """The key of the program serving B dwells of n steps: the padded sizes of the batch and
+    the tables (steps, points per step, output slots) and whether t = 0 is an output."""
+    return (B, n) + tuple(layout.theta.shape[1:]) + (layout.slots.size, layout.start)
+
+
+def _program(structure: tuple):
+    """fn(params, command, frequency_hz (B,), h, live_steps, layout) -> (pose (B, T, 6),
+    status (B,)): the dwells of one `SineCommand` (its omega_c not used) at B frequencies,
+    `live_steps` steps of h, the pose at the times of `layout` (`padded_points`).  Only
+    `structure` (shapes) is baked into the trace: any frequencies, step and end time of that
+    structure use the same compiled (and exported) program."""
+    if structure in _PROGRAMS:
+        return _PROGRAMS[structure]
     import equinox as eqx
 
     from ..model._equilibrium import equilibrium
     from ..runtime._export import on_disk
-    from ..solving._fixed_batch import fixed_step_batch
-    from ..solving._segments import sample_times
+    from ..solving._fixed_padded import fixed_step_padded
     from ..solving._status import Status
 
-    ts = sample_times(0.0, t1, rate)
+    B = structure[0]
 
-    def freqresp_dwells(params, command, frequency_hz):
+    def freqresp_dwells(params, command, frequency_hz, h, live_steps, layout):
         def each(x):
             return jnp.broadcast_to(x, (B,) + jnp.shape(x))
 
@@ -136,28 +154,44 @@ def _program(B: int, t1: float, dt: float, rate: float):
         y0, found = jax.vmap(equilibrium, in_axes=(0, 0, None))(ps, cmds, 0.0)
         y0 = jax.tree.map(lambda x: jnp.where(found.reshape((-1,) + (1,) * (x.ndim - 1)), x,
                                               jnp.nan), y0)  # fmt: skip
-        r = fixed_step_batch(ps, cmds, t1, dt, method="tsit5", y0=y0, batched_command=True,
-                             save_every=None, save_times=ts, channels=("pose",))  # fmt: skip
+        r = fixed_step_padded(ps, cmds, h, live_steps, layout, method="tsit5", y0=y0,
+                              batched_command=True, channels=("pose",))  # fmt: skip
         status = jnp.where(found, r.status, Status.INVALID_PARAMS).astype(jnp.int32)
         return r.channels["pose"], status
 
-    # the step, end time and grid are constants of the trace: they go into the file key
+    # the step, end time and grid are arguments; their shapes (the structure) the file key
     fn = on_disk(eqx.filter_jit(freqresp_dwells), "freqresp_dwells",
-                 folder="ddts_analysis_exports", key=("freqresp_dwells",) + key)  # fmt: skip
-    _PROGRAMS[key] = (fn, ts)
-    return fn, ts
+                 folder="ddts_analysis_exports", key=("freqresp_dwells",) + structure)  # fmt: skip
+    _PROGRAMS[structure] = fn
+    return fn
 
 
 def _dwell_fixed(params, center, k, amplitude, f, t1, dt, rate):
+    """The dwells on `_program`: the batch padded with copies of the last frequency, the steps
+    and the grid to `bucket` sizes, all trimmed here (module docs)."""
     import equinox as eqx
 
+    from ..solving._dense import padded_points, points
+    from ..solving._segments import bucket, sample_times
+
+    n = max(1, int(np.ceil(t1 / dt - 1e-9)))  # as fixed_step_batch: n steps of h <= dt to t1
+    h = t1 / n
+    ts = sample_times(0.0, t1, rate)
+    m = bucket(points(ts, 0.0, h, n).m, 1)  # points per step, a power of two
+    layout = padded_points(ts, 0.0, h, n, bucket(n, MIN_STEPS), bucket(ts.size, MIN_SAMPLES),
+                           m=m)  # fmt: skip
+    B = bucket(f.size, MIN_MEMBERS)
+    fp = np.concatenate([f, np.full(B - f.size, f[-1])])
     delta = jnp.zeros(6).at[k].set(amplitude)
     base = SineCommand(x0=jnp.asarray(center), delta=delta, omega_c=jnp.asarray(0.0),
                        external=ExternalLoad.none())  # fmt: skip
     params = jax.tree.map(lambda x: jnp.asarray(x) if eqx.is_array_like(x) else x, params)
-    fn, ts = _program(f.size, t1, dt, rate)
-    pose, status = fn(params, base, jnp.asarray(f, dtype=jnp.float64))
-    return ts, np.asarray(pose), np.asarray(status)
+    fn = _program(_structure(B, layout.theta.shape[0], layout))
+    pose, status = fn(params, base, jnp.asarray(fp, dtype=jnp.float64),
+                      jnp.asarray(h, jnp.float64), jnp.asarray(n, jnp.int32),
+                      layout._replace(**{a: jnp.asarray(getattr(layout, a)) for a in
+                                         ("theta", "tau", "mask", "slots")}))  # fmt: skip
+    return ts, np.asarray(pose)[: f.size, : ts.size], np.asarray(status)[: f.size]
 
 
 def _dwell_adaptive(params, center, k, amplitude, f, t1, rate, options):

@@ -52,3 +52,28 @@ def points(times, t0: float, h: float, n: int) -> Points:
     th[k, pos], tau[k, pos], mask[k, pos] = theta, rest, True
     return Points(start, th[:, :m], tau[:, :m], mask[:, :m], k * m + pos)
 
+
+
+def padded_points(times, t0: float, h: float, n: int, rows: int, size: int,
+                  m: int | None = None) -> Points:  # fmt: skip
+    """`points(times, t0, h, n)` padded to a fixed structure: `rows` >= n steps (the steps
+    from n on hold no point: mask False, theta 0, tau their start), at least `m` points per
+    step (default: as laid out), and `size` >= len(times) output times in all (`slots`
+    repeats the last time's slot; the padded outputs are dropped on the host).  What a
+    compiled program keyed by these shapes takes as a traced argument, whatever the times
+    and the step (`analysis/_dwell.py`)."""
+    p = points(times, t0, h, n)
+    n_out = len(np.asarray(times).reshape(-1))
+    m = max(p.m, 1 if m is None else int(m))
+    if rows < n or size < n_out:
+        raise ValueError(f"cannot pad {n} steps and {n_out} times to {rows} and {size}")
+    th = np.zeros((rows, m))
+    tau = t0 + h * np.arange(rows, dtype=np.float64)[:, None] + th
+    mask = np.zeros((rows, m), bool)
+    th[:n, : p.m], tau[:n, : p.m], mask[:n, : p.m] = p.theta, p.tau, p.mask
+    k, pos = np.divmod(p.slots, max(p.m, 1))  # the slots again, in the wider table
+    slots = k * m + pos
+    n_slots = size - int(p.start)
+    last = slots[-1] if slots.size else 0
+    slots = np.concatenate([slots, np.full(n_slots - slots.size, last, slots.dtype)])
+    return Points(p.start, th, tau, mask, slots)

@@ -43,7 +43,7 @@ from ..model._state import State
 from ..model._vector_field import vector_field
 from ._channels import CHANNELS as CHANNELS
 from ._channels import leg_lengths, output_channels, stroke_bounds, stroke_margins
-from ._dense import points
+from ._dense import Points, points
 from ._metrics import Metric, MetricSet
 from ._rk import SOLVERS, rk_step
 from ._status import Status
@@ -209,12 +209,36 @@ def fixed_step_batch(
     n = max(1, int(np.ceil((t1 - t0) / dt - 1e-9)))
     if save_every is not None:  # a whole number of output intervals: n up to a multiple
         n = -(-n // int(save_every)) * int(save_every)
+    h = (float(t1) - float(t0)) / n  # dt, or slightly less so that n steps end at t1
+    common, legs_from_state = _setup(params, command, method=method, t0=float(t0), h=h,
+                                     n=n, y0=y0, batched_command=batched_command,
+                                     channels=channels, mset=mset, settle=settle,
+                                     checkpoint_steps=checkpoint_steps)  # fmt: skip
+    if metric_times is not None or save_times is not None:
+        if save_times is not None and save_every is not None:
+            raise ValueError("save_times replaces save_every: pass save_every=None")
+        if metrics != (metric_times is not None):
+            raise ValueError("metric_times goes with metrics=True (and metrics=True with "
+                             "save_times needs metric_times)")  # fmt: skip
+        if save_state:
+            raise ValueError("save_state is not available with save_times")
+        return _dense_solve(**common, channels=tuple(channels), metric_times=metric_times,
+                            save_times=save_times)  # fmt: skip
+    return _plain_solve(**common, channels=tuple(channels), save_every=save_every,
+                        save_state=save_state, metrics=metrics, error=error,
+                        legs_from_state=legs_from_state)  # fmt: skip
+
+
+def _setup(params, command, *, method, t0, h, n, y0, batched_command, channels, mset, settle,
+           checkpoint_steps):  # fmt: skip
+    """The batched vector field, outputs and start of `fixed_step_batch` (n steps of h from
+    t0; h may be a traced value): the keywords of `_dense_solve` / `_plain_solve`, and
+    `legs_from_state`."""
     cax = 0 if batched_command else None
     if y0 is None:
         y0 = jax.vmap(initial_state, in_axes=(0, cax, None))(params, command, t0)
     B = y0.p1.shape[0]
     scale = State.typical_scale().to_flat()
-    h = (float(t1) - float(t0)) / n  # dt, or slightly less so that n steps end at t1
     solver = SOLVERS[method]
 
     def member_f(t, yh, p, c):
@@ -254,22 +278,10 @@ def fixed_step_batch(
         return jax.vmap(_min_stroke_margin)(params, l_p)
 
     common = dict(solver=solver, f=f, member_out=member_out, margin_of=margin_of,
-                  legs_of=legs_of, params=params, Y0=Y0, scale=scale, t0=float(t0), h=h, n=n,
+                  legs_of=legs_of, params=params, Y0=Y0, scale=scale, t0=t0, h=h, n=n,
                   B=B, settle=settle, checkpoint_steps=checkpoint_steps,
                   mset=mset)  # fmt: skip
-    if metric_times is not None or save_times is not None:
-        if save_times is not None and save_every is not None:
-            raise ValueError("save_times replaces save_every: pass save_every=None")
-        if metrics != (metric_times is not None):
-            raise ValueError("metric_times goes with metrics=True (and metrics=True with "
-                             "save_times needs metric_times)")  # fmt: skip
-        if save_state:
-            raise ValueError("save_state is not available with save_times")
-        return _dense_solve(**common, channels=tuple(channels), metric_times=metric_times,
-                            save_times=save_times)  # fmt: skip
-    return _plain_solve(**common, channels=tuple(channels), save_every=save_every,
-                        save_state=save_state, metrics=metrics, error=error,
-                        legs_from_state=legs_from_state)  # fmt: skip
+    return common, legs_from_state
 
 
 def _plain_solve(*, solver, f, member_out, margin_of, legs_of, legs_from_state, params, Y0,
@@ -357,11 +369,14 @@ def _plain_solve(*, solver, f, member_out, margin_of, legs_of, legs_from_state, 
 
 
 def _dense_solve(*, solver, f, member_out, margin_of, legs_of, params, Y0, scale, t0, h, n, B,
-                 settle, checkpoint_steps, mset, channels, metric_times,
-                 save_times) -> FixedStepResult:  # fmt: skip
-    """`fixed_step_batch` with the dense output at given times (see there)."""
+                 settle, checkpoint_steps, mset, channels, metric_times, save_times,
+                 live_steps=None) -> FixedStepResult:  # fmt: skip
+    """`fixed_step_batch` with the dense output at given times (see there).  `save_times`
+    may be laid out already (a `Points` of n rows, possibly traced: `fixed_step_padded`);
+    `live_steps` (possibly traced): the steps from it on are skipped (NaN outputs)."""
     mp = points(metric_times, t0, h, n) if metric_times is not None else None
-    sp = points(save_times, t0, h, n) if save_times is not None else None
+    sp = save_times if isinstance(save_times, Points) or save_times is None \
+        else points(save_times, t0, h, n)  # fmt: skip
     m_m = mp.m if mp is not None else 0
     m_s = sp.m if sp is not None else 0
 
@@ -412,13 +427,23 @@ def _dense_solve(*, solver, f, member_out, margin_of, legs_of, params, Y0, scale
         return tuple(jnp.asarray(x) for x in (p.theta, p.tau, p.mask))
 
     carry0 = (Y0, f(t0, Y0), live0, status0, jnp.full((B,), t0), acc0, _error_init(B))
-    fn = jax.checkpoint(body) if checkpoint_steps else body
+    step = body
+    if live_steps is not None:  # the padded steps: a real branch, no vector field there
+        def skip(carry, xs):
+            return carry, {ch: jnp.full((m_s,) + out0[ch].shape, jnp.nan) for ch in channels} \
+                if m_s else None  # fmt: skip
+
+        def step(carry, xs):
+            return jax.lax.cond(xs[0] < live_steps, body, skip, carry, xs)
+
+    fn = jax.checkpoint(step) if checkpoint_steps else step
     xs = (jnp.arange(n), table(mp), table(sp))
     carry, recs = jax.lax.scan(fn, carry0, xs)
     Y, _, _, status, t_end, acc, err = carry
     chans, ts = {}, jnp.zeros((0,))
-    if sp is not None:
-        ts = jnp.asarray(np.asarray(save_times, dtype=np.float64))
+    if sp is not None:  # the times laid out (t0, then each step's, in time order)
+        ts = jnp.concatenate([jnp.full((int(sp.start),), t0, jnp.float64),
+                              jnp.asarray(sp.tau).reshape(-1)[jnp.asarray(sp.slots)]])
         for ch in channels:
             parts = [masked(out0[ch], live0)[:, None]] if sp.start else []
             if sp.m:
