@@ -1,17 +1,21 @@
-"""Where a `ddts simulate` spends its time (issue 20): import, trace, lower, compile or load
-from the cache, and the rest (running, I/O, Python), each in a fresh process set up as the
-`ddts` command sets itself up, with JAX's monitoring events: cold (empty cache: the
-programs are traced, exported to disk, `ddts_jax/runtime/_export.py`, and compiled), warm (the
-same command again: the exported programs are read, not traced), and warm after a small
-change (`--t1 CHANGED`: the same programs).  The floor (`python -c "import jax;
-jax.numpy.zeros(1).block_until_ready()"`, the fastest of 3) is timed in the same run, and so are the
-imports the warm path pays (`python -X importtime`, cumulative per top-level package).
+"""Where a `ddts simulate`, `ddts freqresp --method both` and `ddts modes` spend their time
+(issue 20): import, trace, lower, compile or load from the cache, and the rest (running, I/O,
+Python), each in a fresh process set up as the `ddts` command sets itself up, with JAX's
+monitoring events: cold (empty cache: the programs are traced, exported to disk,
+`ddts_jax/runtime/_export.py`, and compiled), warm (the same command again: the exported
+programs are read, not traced), and warm after a small change (simulate `--t1 CHANGED`,
+freqresp `--fmin 0.6`: the same programs, `analysis/_dwell.py`; modes has none).  The floor
+(`python -c "import jax; jax.numpy.zeros(1).block_until_ready()"`, the fastest of 3) is timed
+in the same run, and so are the imports the warm path pays (`python -X importtime`,
+cumulative per top-level package).
 `model_traces` counts calls of the model's vector field and equilibrium while JAX traces
-(0: no program of the model was traced); `traced` names the programs JAX traced (a warm
+(and the fixed-step engine's vector field, the dwells'; 0: no program of the model was
+traced); `traced` names the programs JAX traced (a warm
 run traces only the wrapper that calls the exported program, under the program's name:
 milliseconds of `trace_s`).
 
-    python benchmarks/latency_split.py [--t1 0.1] [--changed 0.2] [--repeats 2] [--out FILE]
+    python benchmarks/latency_split.py [--t1 0.1] [--changed 0.2] [--repeats 2]
+        [--verbs simulate,freqresp,modes] [--out FILE]
 
 Writes benchmarks/latency_split.json (default) and prints one line per run.
 """
@@ -46,6 +50,8 @@ def counting(fn):
     return wrapped
 S.scaled_field = counting(S.scaled_field)
 S.equilibrium = counting(S.equilibrium)
+import ddts_jax.solving._fixed_batch as FB
+FB.vector_field = counting(FB.vector_field)
 traced = []
 EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
           "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
@@ -86,7 +92,8 @@ def import_times(env, cwd) -> dict:
     diffrax, equinox, optimistix, lineax, ddts_jax): cumulative seconds of each top-level
     package where it is first imported, so a package imported by an earlier one (equinox,
     optimistix, lineax by diffrax) is counted in that one's too."""
-    code = "import jax, diffrax, equinox, optimistix, lineax, ddts_jax.solving._simulate, ddts_jax.io"
+    code = ("import jax, diffrax, equinox, optimistix, lineax, ddts_jax.solving._simulate, "
+            "ddts_jax.io")
     p = subprocess.run([sys.executable, "-X", "importtime", "-c", code], env=env, cwd=cwd,
                        capture_output=True, text=True, check=True)  # fmt: skip
     out: dict[str, float] = {}
@@ -109,9 +116,19 @@ def main() -> None:
     ap.add_argument("--t1", type=float, default=0.1)
     ap.add_argument("--changed", type=float, default=0.2)
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--verbs", default="simulate,freqresp,modes",
+                    help="which commands (comma-separated; default all three)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "latency_split.json")
     a = ap.parse_args()
     argv = ["simulate", "--t1", f"{a.t1:g}", "--out", "a.csv"]
+    fr = ["freqresp", "--axis", "x_I", "--amplitude", "1e-3", "--method", "both"]
+    verbs = {"simulate": (argv, ["simulate", "--t1", f"{a.changed:g}", "--out", "b.csv"]),
+             "freqresp": (fr + ["--out", "fa.csv"], fr + ["--fmin", "0.6", "--out", "fb.csv"]),
+             "modes": (["modes"], None)}  # fmt: skip
+    chosen = a.verbs.split(",")
+    bad = [v for v in chosen if v not in verbs]
+    if bad:
+        ap.error(f"--verbs: unknown {bad}; use some of {', '.join(verbs)}")
     res = {"argv": ["ddts", *argv], "loadavg_before": os.getloadavg(),
            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "runs": []}  # fmt: skip
     with tempfile.TemporaryDirectory() as work:
@@ -126,11 +143,14 @@ def main() -> None:
             floors.append(time.perf_counter() - t)
         res["floor_s"], res["floor_runs_s"] = min(floors), floors
         res["import_times_s"] = import_times(env, work)
-        changed = ["simulate", "--t1", f"{a.changed:g}", "--out", "b.csv"]
-        plan = [(argv, "cold")] + [(argv, "warm")] * a.repeats + [(changed, "warm, changed")]
-        for args, cache in plan:
+        plan = []
+        for verb in chosen:
+            first, changed = verbs[verb]
+            plan += [(verb, first, "cold")] + [(verb, first, "warm")] * a.repeats
+            plan += [(verb, changed, "warm, changed")] if changed else []
+        for verb, args, cache in plan:
             r = run(args, env, work)
-            r["cache"], r["argv"] = cache, ["ddts", *args]
+            r["verb"], r["cache"], r["argv"] = verb, cache, ["ddts", *args]
             r["ratio_to_floor"] = r["wall_s"] / res["floor_s"]
             res["runs"].append(r)
             print(json.dumps({x: (round(v, 3) if isinstance(v, float) else v)
