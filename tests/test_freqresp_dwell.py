@@ -88,6 +88,30 @@ def test_dwell_step_is_the_smaller_of_the_table_step_and_the_fmax_step():
     assert dwell_step(np.array([0.5, 1.0])) == 0.0055
 
 
+def test_padded_points_lay_out_the_times_in_the_padded_tables():
+    """The padded tables of a traced program (`_dense.padded_points`) hold the times asked
+    for, in order, each inside its step (tau = t_k + theta h), nothing in the padded steps,
+    and the padded slots repeat the last time."""
+    from ddts_jax.solving._dense import padded_points, points
+    from ddts_jax.solving._segments import sample_times
+
+    h, n = 0.3 / 250, 250
+    ts = sample_times(0.0, 0.3, 1000.0)  # 1 ms samples, 1.2 ms steps: 0 ... 2 per step
+    p = padded_points(ts, 0.0, h, n, rows=512, size=512, m=4)
+    assert p.start and p.theta.shape == (512, 4) and p.slots.shape == (511,)
+    assert points(ts, 0.0, h, n).m == 2
+    got = p.tau.reshape(-1)[p.slots]
+    np.testing.assert_array_equal(got[: ts.size - 1], ts[1:])
+    assert np.all(got[ts.size - 1 :] == ts[-1])
+    k = np.arange(512)[:, None]
+    np.testing.assert_allclose(np.where(p.mask, p.tau, 0.0),
+                               np.where(p.mask, k * h + p.theta * h, 0.0), atol=1e-15)
+    assert p.mask.sum() == ts.size - 1 and not p.mask[n:].any()
+    assert p.mask.reshape(-1)[p.slots[: ts.size - 1]].all()
+    with pytest.raises(ValueError, match="cannot pad"):
+        padded_points(ts, 0.0, h, n, rows=128, size=256)
+
+
 def test_failed_dwell_exits_1_naming_the_frequency(tmp_path, capsys):
     """A 2 m heave leaves the stroke: exit 1, the frequency and the reason on stderr."""
     argv = ["freqresp", "--axis", "x_I", "--amplitude", "2", "--method", "dwell", "--n", "2",

@@ -441,9 +441,10 @@ def _dense_solve(*, solver, f, member_out, margin_of, legs_of, params, Y0, scale
     carry, recs = jax.lax.scan(fn, carry0, xs)
     Y, _, _, status, t_end, acc, err = carry
     chans, ts = {}, jnp.zeros((0,))
-    if sp is not None:  # the times laid out (t0, then each step's, in time order)
-        ts = jnp.concatenate([jnp.full((int(sp.start),), t0, jnp.float64),
-                              jnp.asarray(sp.tau).reshape(-1)[jnp.asarray(sp.slots)]])
+    if sp is not None:
+        ts = jnp.asarray(np.asarray(save_times, dtype=np.float64)) if sp is not save_times \
+            else jnp.concatenate([jnp.full((int(sp.start),), t0, jnp.float64),  # laid out
+                                  jnp.asarray(sp.tau).reshape(-1)[jnp.asarray(sp.slots)]])
         for ch in channels:
             parts = [masked(out0[ch], live0)[:, None]] if sp.start else []
             if sp.m:
