@@ -9,7 +9,9 @@ step, the number of steps and the output tables traced (`solving/_fixed_padded.p
 
 Two questions of the README's kind (`ddts freqresp --axis x_I --amplitude 0.001 --method
 dwell`: 30 frequencies, friction band, 1 s settle, 4 periods of fmin, 20 samples per period
-of fmax): A = 0.5 ... 50 Hz and B = `--fmin 0.6` (another end time, the same buckets).  For
+of fmax): A = 0.5 ... 50 Hz and B = `--fmin 0.4` (another end time, 11 s against 9 s:
+11000 steps and samples against 9000, both padded to 16384; `--fmin 0.6`, 7667 steps, would
+be the 8192 bucket, another program).  For
 each engine and question: the first call's wall time, the vector-field traces it made and
 the XLA compiles it ran (JAX's `backend_compile_duration` events); then `--repeats` warm
 calls of A, the two engines interleaved (median and all); and the largest difference of
@@ -72,7 +74,7 @@ def main() -> None:
     params, command = ddts_jax.load_params(), ddts_jax.load_command()
     center = jnp.asarray(command.pose(0.0))
     k, amp, settle, periods, spp = 0, 1e-3, 1.0, 4, 20.0
-    questions = {"A": np.geomspace(0.5, 50.0, 30), "B": np.geomspace(0.6, 50.0, 30)}
+    questions = {"A": np.geomspace(0.5, 50.0, 30), "B": np.geomspace(0.4, 50.0, 30)}
     before_programs: dict = {}
 
     def before(f):
@@ -144,7 +146,7 @@ def main() -> None:
         "backend": jax.default_backend(),
         "case": "x_I, amplitude 1e-3 m, 30 frequencies, friction band, settle 1 s, "
                 "4 periods of fmin, 20 samples per period of fmax; A: geomspace(0.5, 50), "
-                "B: geomspace(0.6, 50)",
+                "B: geomspace(0.4, 50)",
         "first_calls": first,
         "warm_A_s": warm,
         "warm_A_median_s": {e: statistics.median(v) for e, v in warm.items()},

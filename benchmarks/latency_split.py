@@ -4,7 +4,7 @@ Python), each in a fresh process set up as the `ddts` command sets itself up, wi
 monitoring events: cold (empty cache: the programs are traced, exported to disk,
 `ddts_jax/runtime/_export.py`, and compiled), warm (the same command again: the exported
 programs are read, not traced), and warm after a small change (simulate `--t1 CHANGED`,
-freqresp `--fmin 0.6`: the same programs, `analysis/_dwell.py`; modes has none).  The floor
+freqresp `--fmin 0.4`: the same programs, `analysis/_dwell.py`; modes has none).  The floor
 (`python -c "import jax; jax.numpy.zeros(1).block_until_ready()"`, the fastest of 3) is timed
 in the same run, and so are the imports the warm path pays (`python -X importtime`,
 cumulative per top-level package).
@@ -123,7 +123,7 @@ def main() -> None:
     argv = ["simulate", "--t1", f"{a.t1:g}", "--out", "a.csv"]
     fr = ["freqresp", "--axis", "x_I", "--amplitude", "1e-3", "--method", "both"]
     verbs = {"simulate": (argv, ["simulate", "--t1", f"{a.changed:g}", "--out", "b.csv"]),
-             "freqresp": (fr + ["--out", "fa.csv"], fr + ["--fmin", "0.6", "--out", "fb.csv"]),
+             "freqresp": (fr + ["--out", "fa.csv"], fr + ["--fmin", "0.4", "--out", "fb.csv"]),
              "modes": (["modes"], None)}  # fmt: skip
     chosen = a.verbs.split(",")
     bad = [v for v in chosen if v not in verbs]
