@@ -10,7 +10,8 @@ in the same run, and so are the imports the warm path pays (`python -X importtim
 cumulative per top-level package).
 `model_traces` counts calls of the model's vector field and equilibrium while JAX traces
 (and the fixed-step engine's vector field, the dwells'; 0: no program of the model was
-traced); `traced` names the programs JAX traced (a warm
+traced; the linearisation of `modes` and of `freqresp`'s linear method is not counted there,
+`traced` names its programs); `traced` names the programs JAX traced (a warm
 run traces only the wrapper that calls the exported program, under the program's name:
 milliseconds of `trace_s`).
 
@@ -148,7 +149,8 @@ def main() -> None:
             first, changed = verbs[verb]
             plan += [(verb, first, "cold")] + [(verb, first, "warm")] * a.repeats
             plan += [(verb, changed, "warm, changed")] if changed else []
-        for verb, args, cache in plan:
+        for verb, args, cache in plan:  # a cache folder per verb: each one's "cold" is cold
+            env["DDTS_CACHE_DIR"] = str(Path(work) / f"cache-{verb}")
             r = run(args, env, work)
             r["verb"], r["cache"], r["argv"] = verb, cache, ["ddts", *args]
             r["ratio_to_floor"] = r["wall_s"] / res["floor_s"]
