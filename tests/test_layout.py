@@ -221,7 +221,7 @@ def test_no_module_over_500_lines():
 #: the package's layers, lowest first: a module may import only from its own layer or a
 #: lower one (README, "Development": dependencies run one way)
 LAYERS = (
-    ("_errors",), ("model",), ("_units",), ("runtime",), ("solving",), ("io",),
+    ("_errors", "_lazy"), ("model",), ("_units",), ("runtime",), ("solving",), ("io",),
     ("identify",), ("analysis",), ("drive", "sweep"), ("plots",), ("cli", "__main__", ""),
 )  # fmt: skip
 

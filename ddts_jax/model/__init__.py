@@ -28,8 +28,7 @@ Modules (private; the public names are re-exported from `ddts_jax`):
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from .._lazy import lazy_names
 
 #: name -> module: what the command line (and other subpackages) use, imported on first use
 #: (no JAX at import: the command line reads the parameter schema before JAX starts)
@@ -49,11 +48,4 @@ _EXPORTS: dict[str, str] = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    try:
-        module = _EXPORTS[name]
-    except KeyError:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
+__getattr__, __dir__ = lazy_names(__name__, globals(), _EXPORTS)
