@@ -106,22 +106,25 @@ def dense_weights(solver: diffrax.AbstractERK, theta) -> jax.Array:
 class Step(NamedTuple):
     """One step's results: `y1` the solution at t + h, `y_error` the embedded local error
     estimate (diffrax's `y_error`), `f1` the vector field at (t + h, y1) (the next step's
-    first stage), `y_theta` (m, ...) the dense output at the fractions asked for (or None)."""
+    first stage), `y_theta` (m, ...) the dense output at the fractions asked for (or None),
+    `ks` the (S, ...) stage derivatives (with `stages=True`, else None)."""
 
     y1: jax.Array
     y_error: jax.Array
     f1: jax.Array
     y_theta: jax.Array | None
+    ks: jax.Array | None = None
 
 
 def rk_step(solver: diffrax.AbstractERK, f, t, h: float, y0: jax.Array, f0: jax.Array,
-            theta=None) -> Step:  # fmt: skip
+            theta=None, stages: bool = False) -> Step:  # fmt: skip
     """One step of `solver`'s tableau from (t, y0), with f0 = f(t, y0) given (FSAL): the
     stage derivatives in an (S, ...) buffer, each stage input a tableau row contracted with
     it (one vector field in the stage loop); the solution is the last stage's input (the
     tableau's `ssal`), the error estimate `b_error` contracted with the stages, the dense
     output (`dense_weights`, diffrax's interpolant) at `theta`: (m,) fractions of the step in
-    [0, 1], or None.  `f(t, y)` maps an array to an array of its shape."""
+    [0, 1], or None; `stages`: also return the stage derivatives (`Step.ks`; used by
+    experiments/exp7_shared_step_rk.py).  `f(t, y)` maps an array to an array of its shape."""
     tab = stage_table(solver)
     A_, c_, e_ = jnp.asarray(tab.a), jnp.asarray(tab.c), jnp.asarray(tab.e)
 
@@ -136,4 +139,4 @@ def rk_step(solver: diffrax.AbstractERK, f, t, h: float, y0: jax.Array, f0: jax.
     if theta is not None:
         w = dense_weights(solver, theta)
         y_theta = y0[None] + h * jnp.einsum("mi,i...->m...", w, ks)
-    return Step(y1, h * jnp.tensordot(e_, ks, axes=1), ks[-1], y_theta)
+    return Step(y1, h * jnp.tensordot(e_, ks, axes=1), ks[-1], y_theta, ks if stages else None)
