@@ -17,6 +17,7 @@ def plot_sweep(table, keys, *, metrics=None, title: str | None = None):
       with margins, `min_gain_margin` and `min_phase_margin` (not the per-loop columns).
     """
     from matplotlib.figure import Figure  # no pyplot: rendered by ddts_jax.plots (Agg)
+    from matplotlib.ticker import MaxNLocator
 
     from .._units import param_unit
     from ._format import PLOT_METRICS, metric_display
@@ -44,12 +45,14 @@ def plot_sweep(table, keys, *, metrics=None, title: str | None = None):
             ax.hist(y[finite], bins=min(30, max(5, int(np.sqrt(finite.sum())))), color="C0",
                     orientation="horizontal")  # fmt: skip
         ax.set_ylabel(f"{name}\n[{unit}]" if unit else name, fontsize=9)
+        ax.xaxis.set_major_locator(MaxNLocator(nbins=5, integer=True))  # sample counts
         ax.grid(True, alpha=0.3)
         if r == len(metrics) - 1:
             ax.set_xlabel("samples [-]", fontsize=9)
         for c, key in enumerate(keys, start=1):
             ax = axes[r, c]
             ax.plot(cols[key][finite], y[finite], ".", ms=3, color="C1")
+            ax.xaxis.set_major_locator(MaxNLocator(nbins=4))  # readable, not crowded
             ax.grid(True, alpha=0.3)
             if r == len(metrics) - 1:
                 ku = param_unit(key)
