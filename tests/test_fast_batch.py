@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import ddts_jax
-from ddts_jax import Status
+from ddts_jax import State, Status
 from ddts_jax.solving._fixed_batch import fixed_step_batch
 from ddts_jax.solving._metrics import BUILTIN_METRICS as METRIC_NAMES
 from ddts_jax.solving._metrics import MetricSet
@@ -206,3 +206,74 @@ def test_error_estimate_is_diffrax_tsit5_embedded_error(batch, command):
     assert set(plain.error) == set(ERROR_NAMES)
     np.testing.assert_allclose(plain.error["max_local_error"], rms, rtol=1e-9)
     np.testing.assert_allclose(plain.error["max_local_leg_error"], leg, rtol=1e-6, atol=1e-15)
+
+
+def test_shared_parameter_leaves_give_the_same_results(params, command):
+    """`param_axes` (leaves shared by every member kept unbatched, `_param_axes`): the same
+    trajectories, metrics, error estimates and statuses as the batch with every leaf
+    copied B times, on the plain path (rk4, saved channels, metrics) and on the dense path
+    (tsit5, metrics at given times, the sweep's `--accuracy` chunk); the host-side
+    `split_shared` finds exactly the varied keys."""
+    from ddts_jax.solving._param_axes import split_shared, varied_axes
+
+    keys = ("hydraulics.beta_e", "friction.F_f")
+    vals = jnp.asarray([[6.0e8, 0.9], [6.9e8, 1.0], [7.8e8, 1.1]])
+
+    def member(v):
+        p = ddts_jax.set_value(params, keys[0], v[0])
+        return ddts_jax.set_value(p, keys[1], v[1] * ddts_jax.get_value(params, keys[1]))
+
+    full = jax.vmap(member)(vals)
+    axes = varied_axes(params, keys)
+    shared = jax.vmap(member, out_axes=axes)(vals)
+    # only the two varied leaves keep the batch axis
+    n_batched = sum(a == 0 for a in jax.tree.leaves(axes))
+    assert n_batched == 2 and np.shape(shared.hydraulics.beta_e) == (3,)
+    assert np.shape(shared.geometry.r_a) == np.shape(params.geometry.r_a)
+    host, host_axes = split_shared(full)
+    assert jax.tree.structure(host_axes) == jax.tree.structure(axes)
+    assert jax.tree.leaves(host_axes) == jax.tree.leaves(axes)
+
+    ts = np.linspace(0.0, T, 41)
+    runs = {
+        "plain": dict(method="rk4", channels=("l_p", "pose"), metrics=True, settle=0.05,
+                      error=True),
+        "dense": dict(method="tsit5", save_every=None, metrics=True, metric_times=ts,
+                      save_times=ts[::4], channels=("l_p",)),
+    }  # fmt: skip
+    # the rounding level of the final state: the same run with beta_e one ulp larger
+    full_ulp = jax.vmap(member)(vals * jnp.asarray([1.0 + 2.0**-52, 1.0]))
+    sc = State.typical_scale().to_flat()
+    for name, kw in runs.items():
+        run = jax.jit(lambda p, kw=kw: fixed_step_batch(p, command, T, DT, **kw))
+        ref = run(full)
+        ulp = np.max(np.abs(np.asarray((run(full_ulp).y_end.to_flat() - ref.y_end.to_flat())
+                                       / sc)))  # fmt: skip
+        assert 0.0 < ulp < 1e-10, ulp
+        for p, ax in ((shared, axes), (host, host_axes)):
+            got = jax.jit(lambda p, kw=kw, ax=ax: fixed_step_batch(p, command, T, DT,
+                                                                   param_axes=ax, **kw))(p)
+            np.testing.assert_array_equal(np.asarray(got.status), np.asarray(ref.status))
+            # rounding may differ (another operation order): within 1e-12 of the largest
+            # value of each output, plus 1e-15 (SI units) for the metrics that are small
+            # differences of order-1 values (leg and pose errors of ~1e-5 m, rad: their
+            # rounding is absolute, ~1e-17); the error estimates are differences of leg
+            # lengths of ~2.7 m (and of stage derivatives of order 1), so their rounding is
+            # absolute too: within 1e-12 m (1e-12 in scaled units)
+            pairs = [(x, y, None) for x, y in zip(
+                jax.tree.leaves((got.channels, got.metrics)),
+                jax.tree.leaves((ref.channels, ref.metrics)), strict=True)]
+            pairs += [(got.error[k], ref.error[k], 1.0) for k in ref.error]
+            # the final state in the integrator's own units (each state over its typical
+            # magnitude), within 1e-12 or 4x the rounding level `ulp` (the fast servo and
+            # bending rates carry the rounding of 100 steps through their stiff dynamics:
+            # a one-ulp change of beta_e moves them by ~2e-12)
+            pairs.append((got.y_end.to_flat() / sc, ref.y_end.to_flat() / sc,
+                          max(1.0, 4e12 * ulp)))  # fmt: skip
+            for a, b, scale in pairs:
+                a, b = np.asarray(a), np.asarray(b)
+                np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+                dev = np.nanmax(np.abs(a - b), initial=0.0)
+                scale = np.nanmax(np.abs(b), initial=0.0) if scale is None else scale
+                assert dev <= 1e-12 * scale + 1e-15, (name, dev, scale)
+            assert not np.any(np.isnan(np.asarray(got.channels["l_p"])))

@@ -17,6 +17,8 @@ Modules (private; the public names are re-exported from `ddts_jax`):
   builder).
 - `_outputs`: What a `Solution` means for the facility: absolute chamber pressures,
   pressure-range and stroke-failure diagnostics (host side, NumPy; for ...
+- `_param_axes`: Which leaves of a batch of `Params` carry the batch axis
+  (`fixed_step_batch(param_axes=...)`).
 - `_rk`: One explicit Runge-Kutta step for the fixed-step loops (`fixed_step_batch`, plain
   and dense output), with every coefficient taken from diffrax's ...
 - `_segments`: Output grids in a few padded sizes, and solves cut into segments for a

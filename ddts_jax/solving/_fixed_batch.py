@@ -166,6 +166,7 @@ def fixed_step_batch(
     checkpoint_steps: bool = True,
     metric_times=None,
     save_times=None,
+    param_axes=None,
 ) -> FixedStepResult:
     """Integrate B facilities from `t0` to `t1` with n = ceil((t1 - t0) / dt) equal steps.
 
@@ -197,6 +198,11 @@ def fixed_step_batch(
       whether the step serves each member (the sweep's `--accuracy` check).
     - `checkpoint_steps`: rematerialise each step under reverse-mode differentiation (only
       the (B, 90) state per step is stored).
+    - `param_axes`: which leaves of `params` carry the batch axis: a pytree like `params`
+      of 0 (batched, leading axis B) and None (one value shared by every member, no batch
+      axis), e.g. `varied_axes(params, keys)`; at least one leaf batched (or `y0` given).
+      None (default): every leaf batched.  A shared leaf is used as it is inside the
+      vmapped vector field instead of being copied B times (`benchmarks/shared_params_ab.py`).
 
     Not jitted itself: call it inside `jax.jit` (or `eqx.filter_jit`).
     """
@@ -210,8 +216,9 @@ def fixed_step_batch(
     if save_every is not None:  # a whole number of output intervals: n up to a multiple
         n = -(-n // int(save_every)) * int(save_every)
     cax = 0 if batched_command else None
+    pax = 0 if param_axes is None else param_axes
     if y0 is None:
-        y0 = jax.vmap(initial_state, in_axes=(0, cax, None))(params, command, t0)
+        y0 = jax.vmap(initial_state, in_axes=(pax, cax, None))(params, command, t0)
     B = y0.p1.shape[0]
     scale = State.typical_scale().to_flat()
     h = (float(t1) - float(t0)) / n  # dt, or slightly less so that n steps end at t1
@@ -223,7 +230,7 @@ def fixed_step_batch(
     # one trace of the batched vector field for its two uses (the first stage at t0, the
     # stage loop): a nested jit is traced once per argument shapes (a shorter trace and
     # lowering; XLA inlines it, so the compiled code is the same)
-    f_jit = jax.jit(lambda t, Y: jax.vmap(member_f, in_axes=(None, 0, 0, cax))(
+    f_jit = jax.jit(lambda t, Y: jax.vmap(member_f, in_axes=(None, 0, pax, cax))(
         t, Y, params, command))  # fmt: skip
 
     def f(t, Y):
@@ -237,7 +244,7 @@ def fixed_step_batch(
     def member_out(t, Y):
         ys = State.from_flat(Y * scale)
         return jax.vmap(lambda p, cc, y: output_channels(p, cc, t, y, names),
-                        in_axes=(0, cax, 0))(params, command, ys), ys  # fmt: skip
+                        in_axes=(pax, cax, 0))(params, command, ys), ys  # fmt: skip
 
     Y0 = y0.to_flat() / scale
 
@@ -245,18 +252,18 @@ def fixed_step_batch(
         return leg_lengths(p, y)
 
     def legs_from_state(ys):
-        return jax.vmap(member_legs)(params, ys)
+        return jax.vmap(member_legs, in_axes=(pax, 0))(params, ys)
 
     def legs_of(Y):  # (B, 90) scaled -> (B, 6) leg lengths, m
         return legs_from_state(State.from_flat(Y * scale))
 
     def margin_of(l_p):
-        return jax.vmap(_min_stroke_margin)(params, l_p)
+        return jax.vmap(_min_stroke_margin, in_axes=(pax, 0))(params, l_p)
 
     common = dict(solver=solver, f=f, member_out=member_out, margin_of=margin_of,
                   legs_of=legs_of, params=params, Y0=Y0, scale=scale, t0=float(t0), h=h, n=n,
                   B=B, settle=settle, checkpoint_steps=checkpoint_steps,
-                  mset=mset)  # fmt: skip
+                  mset=mset, pax=pax)  # fmt: skip
     if metric_times is not None or save_times is not None:
         if save_times is not None and save_every is not None:
             raise ValueError("save_times replaces save_every: pass save_every=None")
@@ -273,8 +280,8 @@ def fixed_step_batch(
 
 
 def _plain_solve(*, solver, f, member_out, margin_of, legs_of, legs_from_state, params, Y0,
-                 scale, t0, h, n, B, settle, checkpoint_steps, mset, channels, save_every,
-                 save_state, metrics, error) -> FixedStepResult:  # fmt: skip
+                 scale, t0, h, n, B, settle, checkpoint_steps, mset, pax, channels,
+                 save_every, save_state, metrics, error) -> FixedStepResult:  # fmt: skip
     """`fixed_step_batch` with outputs at step ends (see there)."""
     save = save_every is not None
     want_out = save or metrics
@@ -294,7 +301,7 @@ def _plain_solve(*, solver, f, member_out, margin_of, legs_of, legs_from_state, 
             d["state"] = ys
         return d
 
-    acc0 = mset.update_batch(mset.init(B), t0, settle, out0, ys0, params, live0) if metrics \
+    acc0 = mset.update_batch(mset.init(B), t0, settle, out0, ys0, params, live0, pax) if metrics \
         else {}  # fmt: skip
 
     def advance(carry, k, record):
@@ -312,7 +319,7 @@ def _plain_solve(*, solver, f, member_out, margin_of, legs_of, legs_from_state, 
         Yn = jnp.where(ok[:, None], s.y1, Y)
         K1 = jnp.where(ok[:, None], s.f1, K1)
         if metrics:
-            acc = mset.update_batch(acc, tn, settle, out, ys, params, ok)
+            acc = mset.update_batch(acc, tn, settle, out, ys, params, ok, pax)
         rec = None
         if record:
             rec = jax.tree.map(lambda x: jnp.where(
@@ -357,7 +364,7 @@ def _plain_solve(*, solver, f, member_out, margin_of, legs_of, legs_from_state, 
 
 
 def _dense_solve(*, solver, f, member_out, margin_of, legs_of, params, Y0, scale, t0, h, n, B,
-                 settle, checkpoint_steps, mset, channels, metric_times,
+                 settle, checkpoint_steps, mset, pax, channels, metric_times,
                  save_times) -> FixedStepResult:  # fmt: skip
     """`fixed_step_batch` with the dense output at given times (see there)."""
     mp = points(metric_times, t0, h, n) if metric_times is not None else None
@@ -377,7 +384,7 @@ def _dense_solve(*, solver, f, member_out, margin_of, legs_of, params, Y0, scale
     if mp is not None:
         acc0 = mset.init(B)
         if mp.start:
-            acc0 = mset.update_batch(acc0, t0, settle, out0, ys0, params, live0)
+            acc0 = mset.update_batch(acc0, t0, settle, out0, ys0, params, live0, pax)
 
     def body(carry, xs):
         Y, K1, live, status, t_end, acc, err = carry
@@ -396,7 +403,7 @@ def _dense_solve(*, solver, f, member_out, margin_of, legs_of, params, Y0, scale
             outs, ys = jax.vmap(member_out)(tau, s.y_theta[:m_m])
             for j in range(m_m):
                 acc = mset.update_batch(acc, tau[j], settle, take(outs, j), take(ys, j), params,
-                                        ok & mask[j])  # fmt: skip
+                                        ok & mask[j], pax)  # fmt: skip
         rec = None
         if m_s:
             _, tau, mask = sx

@@ -213,13 +213,16 @@ class MetricSet:
         """{name: scalar} of one member's carries."""
         return {k: _f64(m.finish(carry[k])).reshape(()) for k, m in self.metrics.items()}
 
-    def update_batch(self, carry, t, settle, channels, state, params, valid):
+    def update_batch(self, carry, t, settle, channels, state, params, valid, param_axes=0):
         """One sample time `t` of B members (the fixed-step loop): `channels`, `state`,
-        `params`, `valid` with a leading axis B, `t` and `settle` shared."""
+        `params`, `valid` with a leading axis B, `t` and `settle` shared; `param_axes`: the
+        batch axes of `params`' leaves (`fixed_step_batch(param_axes=...)`: None for a
+        leaf shared by every member)."""
         def one(c, ch, y, p, v):
             return self.update(c, Sample(t, v, p, y, ch, settle))
 
-        return jax.vmap(one)(carry, channels, state, params, valid)
+        return jax.vmap(one, in_axes=(0, 0, 0, param_axes, 0))(carry, channels, state, params,
+                                                                valid)  # fmt: skip
 
     def finish_batch(self, carry) -> dict:
         return jax.vmap(self.finish)(carry)

@@ -35,6 +35,7 @@ from ..solving._batch import simulate_batch
 from ..solving._fixed_batch import fixed_step_batch
 from ..solving._metrics import Metric, MetricSet
 from ..solving._options import SolverOptions
+from ..solving._param_axes import varied_axes
 from ..solving._segments import sample_times
 from ..solving._simulate import simulate
 from ..solving._status import Status
@@ -176,15 +177,19 @@ def _fixed_step_body(spec: SweepSpec, with_values):
     names = BUILTIN_METRICS + tuple(spec.metrics)
 
     def solve(params, command, values):
-        ps = jax.vmap(with_values, in_axes=(None, 0))(params, values)
-        y0, found = jax.vmap(equilibrium, in_axes=(0, None, None))(ps, command, 0.0)
+        # only the varied keys' leaves carry the chunk axis; the others stay the base's, one
+        # copy shared by every member inside the vmapped field (`_param_axes`)
+        axes = varied_axes(params, spec.keys)
+        ps = jax.vmap(with_values, in_axes=(None, 0), out_axes=axes)(params, values)
+        y0, found = jax.vmap(equilibrium, in_axes=(axes, None, None))(ps, command, 0.0)
         y0 = jax.tree.map(lambda x: jnp.where(found.reshape((-1,) + (1,) * (x.ndim - 1)), x,
                                               jnp.nan), y0)  # fmt: skip
         r = fixed_step_batch(ps, command, float(spec.t1), spec.fixed_step, method=FIXED_METHOD,
                              y0=y0, save_every=None, metrics=streaming,
                              settle=float(spec.settle),
                              metric_times=ts, save_times=hist,
-                             channels=spec.history_channels if stride else ("l_p",))  # fmt: skip
+                             channels=spec.history_channels if stride else ("l_p",),
+                             param_axes=axes)  # fmt: skip
         status = jnp.where(found, r.status, Status.INVALID_PARAMS).astype(jnp.int32)
         return r, status
 
