@@ -64,15 +64,19 @@ def child(variant: str, repeats: int, core: int) -> dict:
             p = d.set_value(p, key, theta[i])
         return p
 
+    variant, _, rate = variant.partition("@")  # "@<Hz>": another output rate
+    rate = float(rate) if rate else RATE
+
     def residuals(theta, **kw):
-        sol = d.simulate(with_theta(theta, params), command, T1, rate=RATE, throw=False, **kw)
+        sol = d.simulate(with_theta(theta, params), command, T1, rate=rate, throw=False, **kw)
         return (sol.l_p - sol.l_c).reshape(-1)
 
     def loss(theta, **kw):
         return jnp.mean(residuals(theta, **kw) ** 2)
 
     kind, _, label = variant.partition(":")
-    out = {"variant": variant, "core": core, "affinity": sorted(os.sched_getaffinity(0)),
+    out = {"variant": variant, "rate": rate, "core": core,
+           "affinity": sorted(os.sched_getaffinity(0)),
            "xla_flags": os.environ.get("XLA_FLAGS", "")}  # fmt: skip
     if kind == "fd":
         return {**out, **_fd(jax, jnp, np, loss, theta0, GRAD_KEYS)}
@@ -164,7 +168,10 @@ def main() -> None:
         r = json.loads(line[0][7:]) if line else {"variant": v, "error": p.stderr[-2000:]}
         r.update(load_before=load0, load_after=os.getloadavg(),
                  process_wall_s=time.perf_counter() - t)  # fmt: skip
-        runs[v] = r
+        key, k = v, 2
+        while key in runs:  # a variant measured again (e.g. the forward before and after)
+            key, k = f"{v}#{k}", k + 1
+        runs[key] = r
         a.out.write_text(json.dumps({"partial": True, "runs": runs}, indent=1))
         print(f"{v:16s} " + ("ERROR " + r["error"][-300:] if "error" in r else
               f"wall {r.get('wall_median_s', 0) * 1e3:8.1f} ms  cpu "
@@ -182,19 +189,29 @@ def summarize(runs: dict, keys: list[str]) -> dict:
     """Ratios to the forward (wall and CPU medians) and each gradient's relative errors."""
     import numpy as np
 
-    fwd = runs.get("forward", {})
+    def forward_of(v):  # the forwards at the same output rate: medians over their runs
+        name = "forward" + ("@" + rate_of(v) if rate_of(v) else "")
+        rows = [r for k, r in runs.items() if k.partition("#")[0] == name and "cpu_median_s" in r]
+        if not rows:
+            return {}
+        return {"wall_median_s": statistics.median(r["wall_median_s"] for r in rows),
+                "cpu_median_s": statistics.median(r["cpu_median_s"] for r in rows)}
+
+    def rate_of(v):
+        return v.partition("#")[0].partition("@")[2]
+
     ref = np.asarray(runs.get("grad:default", {}).get("grad", []))
     fd = runs.get("fd", {})
     idx = [keys.index(k) for k in fd.get("fd_keys", [])]
     s = {}
     for v, r in runs.items():
-        if "wall_median_s" not in r or v == "forward":
+        if "wall_median_s" not in r or v.startswith("forward"):
             continue
-        row = {}
+        row, fwd = {}, forward_of(v)
         if "wall_median_s" in fwd:
             row["over_forward_wall"] = r["wall_median_s"] / fwd["wall_median_s"]
             row["over_forward_cpu"] = r["cpu_median_s"] / fwd["cpu_median_s"]
-        g = np.asarray(r.get("grad", []))
+        g = np.asarray(r.get("grad", [])) if not rate_of(v) else np.zeros(0)  # (other loss)
         if g.size and ref.size:
             row["rel_diff_vs_default_grad"] = float(np.linalg.norm(g - ref) / np.linalg.norm(ref))
         for name, vals in fd.items():
