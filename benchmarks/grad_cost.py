@@ -4,7 +4,8 @@ forward, pinned (issue 21 target: <= 4x), and which adjoint settings change it.
 The loss is `benchmarks/sections/gradients.py`'s: mean((l_p - l_c)^2) of `simulate(...,
 t1=2, rate=1000, throw=False)` on the reference facility under the default sine command.
 Every variant runs in a fresh process pinned to one core (`os.sched_setaffinity(0, {core})`,
-default core 0), with the library's default environment (no XLA flags, as a user calls it):
+default core 0), in the caller's environment (a user's by default: no XLA flags; an
+`XLA_FLAGS` given to the parent is passed on and recorded per run, `xla_flags`):
 
 - ``forward``: `jax.jit(loss)` (default options);
 - ``grad:<label>``: `jax.jit(jax.grad(loss))` with `simulate(..., adjoint=..., max_steps=...)`:
