@@ -115,7 +115,7 @@ def _run(tmp_path, name, cache_dir, which=WHICH, enable=True):
 
 
 @pytest.mark.slow
-def test_second_process_hits_the_cache_with_the_same_results(tmp_path):
+def test_second_process_hits_the_cache_with_the_same_results(tmp_path, library_run):
     cache = tmp_path / "cache"
     first, res1 = _run(tmp_path, "first", cache)
     second, res2 = _run(tmp_path, "second", cache)
@@ -131,15 +131,35 @@ def test_second_process_hits_the_cache_with_the_same_results(tmp_path):
     # loaded executables compute the same bits as freshly compiled ones
     for key in COMPUTATIONS:
         np.testing.assert_array_equal(res1[key], res2[key], err_msg=key)
-    # and the same as a process without any cache
-    off, res0 = _run(tmp_path, "off", "", which="simulate")
+    # and the same as a process without any cache (the library's default, cache left off:
+    # the process of the next test, which runs the same solve)
+    off, res0, _ = library_run
     assert off["cache_dir"] is None and off["hits"] == [] and off["written"] == []
     np.testing.assert_array_equal(res0["simulate"], res1["simulate"])
+    # DDTS_CACHE_DIR= (empty) turns the cache off even when it is asked for
+    code = ("import jax; from ddts_jax.runtime._cache import enable_compilation_cache as e, "
+            "compilation_cache_dir as d; print(e(min_compile_time_s=0.0), d())")
+    env = dict(os.environ, DDTS_CACHE_DIR="", PYTHONPATH=str(ROOT))
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=300).stdout.split()  # fmt: skip
+    assert out == ["None", "None"], out
 
 
-def test_the_library_does_not_turn_the_cache_on(tmp_path):
+@pytest.fixture(scope="module")
+def library_run(tmp_path_factory):
+    """One process that uses the library without `enable_compilation_cache()` (a cache
+    folder named in DDTS_CACHE_DIR): its report and results, and that folder.  Shared by the
+    two tests that need a process without any cache (one launch instead of two)."""
+    tmp_path = tmp_path_factory.mktemp("library")
     cache = tmp_path / "cache"
-    report, _ = _run(tmp_path, "library", cache, which="initial_state,simulate", enable=False)
+    report, results = _run(tmp_path, "library", cache, which="initial_state,simulate",
+                           enable=False)  # fmt: skip
+    return report, results, cache
+
+
+def test_the_library_does_not_turn_the_cache_on(library_run):
+    report, _, cache = library_run
     assert report["cache_dir"] is None and report["written"] == [], report
     assert report["config_changed"] == [], report["config_changed"]
     assert not cache.exists()
