@@ -135,12 +135,15 @@ def test_gradient_matches_finite_differences(params, command):
         return jnp.mean((r.channels["l_p"] - r.channels["l_c"]) ** 2)
 
     g = float(jax.jit(jax.grad(loss))(v0))
+    # one compiled forward-mode program gives both the loss (for the differences) and its
+    # forward-mode derivative (jax.jvp, what jax.jacfwd runs for a scalar)
+    value_and_tangent = jax.jit(lambda v: jax.jvp(loss, (v,), (jnp.ones_like(v),)))
     h = 1e-4 * v0
-    f = jax.jit(loss)
-    fd = (float(f(v0 + h)) - float(f(v0 - h))) / (2 * h)
+    v = jnp.asarray([v0 + h, v0 - h, v0])
+    (Lp, _), (Lm, _), (_, gf) = (value_and_tangent(x) for x in v)
+    fd = (float(Lp) - float(Lm)) / (2 * h)
     assert g == pytest.approx(fd, rel=1e-4)
-    gf = float(jax.jit(jax.jacfwd(loss))(v0))
-    assert gf == pytest.approx(g, rel=1e-8)
+    assert float(gf) == pytest.approx(g, rel=1e-8)
 
 
 def test_step_table_is_the_measurement():

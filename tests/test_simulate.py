@@ -223,14 +223,15 @@ def test_grad_matches_central_differences(params, command):
         return jnp.mean((sol.l_p - sol.l_c) ** 2)
 
     value_and_grad = jax.jit(jax.value_and_grad(loss))
-    loss_jit = jax.jit(loss)
     L0, grads = value_and_grad(params)
     L0 = float(L0)
     assert L0 > 0
 
+    # the differences call `simulate` outside a trace: its one compiled solve (tolerances
+    # are traced values) is the module's, already compiled by the tests before
     def central(key, x, h):
-        Lp = float(loss_jit(ddts_jax.set_value(params, key, x + h)))
-        Lm = float(loss_jit(ddts_jax.set_value(params, key, x - h)))
+        Lp = float(loss(ddts_jax.set_value(params, key, x + h)))
+        Lm = float(loss(ddts_jax.set_value(params, key, x - h)))
         return (Lp - Lm) / (2 * h)
 
     results = {}
