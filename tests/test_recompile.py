@@ -111,20 +111,20 @@ def test_small_changes_reuse_the_compiled_solve(params, command):
 
 
 def test_a_new_grid_size_or_solver_compiles_once(params, command, monkeypatch):
-    """The counter sees structure: with 64-sample buckets, 21 and 51 samples share a program,
-    71 samples need the next bucket (one compile), and 101 samples share that one; a new
-    solver compiles."""
-    monkeypatch.setattr(_segments, "MIN_BUCKET", 64)
+    """The counter sees structure: 21 and 51 samples share a program (the default bucket's,
+    which the tests before have compiled); with 64-sample buckets 71 samples need the next
+    bucket (one compile), and 101 samples share that one; a new solver compiles."""
     with compiled() as c:
         ddts_jax.simulate(params, command, 0.02)
         ddts_jax.simulate(params, command, 0.05)
     assert c.count(SOLVE) <= 1, c.why()  # 0 when this program is already compiled
+    monkeypatch.setattr(_segments, "MIN_BUCKET", 64)
     with compiled() as c:
         ddts_jax.simulate(params, command, 0.07)
         ddts_jax.simulate(params, command, 0.1, rate=1000.0)
     assert c.count(SOLVE) == 1, c.why()
-    with compiled() as c:
-        ddts_jax.simulate(params, command, 0.02, solver=diffrax.Bosh3())
+    with compiled() as c:  # the 128-sample bucket of the block above, another solver
+        ddts_jax.simulate(params, command, 0.07, solver=diffrax.Bosh3())
     assert c.count(SOLVE) == 1, c.why()
 
 
