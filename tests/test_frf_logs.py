@@ -146,22 +146,15 @@ def test_chirp_and_multisine_match_the_linear_model(nofriction, tmp_path):
     _check_against_model(est, nofriction, (1.0, 30.0))
 
 
-RANDOM_S = 30.0
-
-
 @pytest.mark.slow
 def test_random_log_h1_matches_the_linear_model(nofriction, tmp_path, capsys):
-    """The issue-23 target: a band-limited random log (1-30 Hz, 1 mm / 1 mrad RMS on all
-    six axes, uncorrelated) of the reference facility with F_f = 0: the 6 x 6 H1 (Hann,
-    6 s segments, 75 % overlap) matches the linear model within 0.5 dB and 3 degrees
-    wherever the multiple coherence exceeds 0.95, on every diagonal term.  Also through the
-    command line (CSV and figure).
-
-    RANDOM_S = 30 s (the issue names 60 s): still 16 averages for the six inputs, and a
-    quarter of the solver's work (half the lines, df = 1/duration, in the command each
-    step evaluates, over half the steps)."""
-    cmd = sig.band_limited_random(X0, [1e-3] * 6, 1.0, 30.0, RANDOM_S, seed=1, taper=0.5)
-    p = _simulated_log(nofriction, cmd, RANDOM_S, tmp_path / "random.csv")
+    """The issue-23 target: a 60 s band-limited random log (1-30 Hz, 1 mm / 1 mrad RMS on
+    all six axes, uncorrelated) of the reference facility with F_f = 0: the 6 x 6 H1
+    (Hann, 6 s segments, 75 % overlap) matches the linear model within 0.5 dB and
+    3 degrees wherever the multiple coherence exceeds 0.95, on every diagonal term.  Also
+    through the command line (CSV and figure)."""
+    cmd = sig.band_limited_random(X0, [1e-3] * 6, 1.0, 30.0, 60.0, seed=1, taper=0.5)
+    p = _simulated_log(nofriction, cmd, 60.0, tmp_path / "random.csv")
     est = fl.frf_from_logs(p, nofriction, segment=6.0, skip=1.0)
     assert est["pose"].inputs == tuple(f"cmd_{n}" for n in POSE)
     _check_against_model(est["pose"], nofriction, (0.0, np.inf))
