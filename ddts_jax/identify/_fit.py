@@ -28,6 +28,7 @@ from ..model._commands import AbstractCommand
 from ..model._params import Params, set_value, validate_params
 from ..solving._options import SolverOptions
 from ..solving._status import Status
+from ._fixed_jacobian import JACOBIANS, residuals_fixed_jacobian_status
 from ._logs import Log
 from ._loss import (
     build_problem,
@@ -69,7 +70,10 @@ class IdentifyResult:
     complete fitted parameter set; `theta`, `jacobian`, `residual` at the optimum;
     `stopped`: why the optimiser stopped; `rejected_steps`: trial steps rejected in total,
     because their simulation failed (`failures`: iteration, log, status, time of the first
-    20) and because the loss did not decrease enough.
+    20) and because the loss did not decrease enough; `jacobian_method`: how Levenberg-Marquardt
+    formed its Jacobians (`identify`'s argument; "adaptive" where the fixed step failed at the
+    start), `jacobian_fallback`: the iteration where the fixed-step Jacobian failed and
+    the accurate one took over (empty: none).
     """
 
     keys: tuple[str, ...]
@@ -98,6 +102,8 @@ class IdentifyResult:
     info: dict
     stopped: str = ""
     rejected_steps: dict = dataclasses.field(default_factory=dict)
+    jacobian_method: str = "adaptive"
+    jacobian_fallback: list = dataclasses.field(default_factory=list)
 
     def report(self) -> dict:
         """The JSON report (plain Python values)."""
@@ -163,10 +169,13 @@ def _gauss_newton_prediction(solver, y, r, J):
 
 
 @eqx.filter_jit
-def _lm_step(solver, ys, states, done, problem):
+def _lm_step(solver, ys, states, done, problem, evaluate):
+    """One iteration of every start; `evaluate(theta, problem)` gives r, J, status, t_end
+    (`residuals_jacobian_status` or `residuals_fixed_jacobian_status`)."""
+
     def one(y, state, finished):
         y_eval = state.y_eval  # the trial point optimistix evaluates in this step
-        r, J, status, t_end = residuals_jacobian_status(y_eval, problem)
+        r, J, status, t_end = evaluate(y_eval, problem)
         failed = jnp.any(status != Status.OK)
         # a trial whose simulation failed is rejected: its loss is set far above the current
         # one (the first step, at the start, is always accepted: the caller stops there)
@@ -189,7 +198,8 @@ def _lm_step(solver, ys, states, done, problem):
         state_out = eqx.combine(keep(old_arrays, state_arrays), state_static)
         res = state_out.f_info.residual
         trial = {"loss": 0.5 * jnp.sum(r**2), "accepted": accepted, "status": status,
-                 "t_end": t_end, "promised": promised, "small_step": small}  # fmt: skip
+                 "t_end": t_end, "promised": promised, "small_step": small,
+                 "jac_ok": jnp.all(jnp.isfinite(J)) | failed}  # fmt: skip
         return y_out, state_out, finished | term, result, 0.5 * jnp.sum(res**2), trial
 
     return eqx.filter_vmap(one)(ys, states, done)
@@ -223,6 +233,7 @@ def identify(
     skip: float = 0.0,
     noise_known: bool = False,
     progress: Callable[[int, float, str], None] | None = None,
+    jacobian_method: str = "fixed-step",
     **removed,
 ) -> IdentifyResult:
     """Fit `keys` of `params` so that simulations reproduce the logs.
@@ -249,6 +260,10 @@ def identify(
       Cramer-Rao bound at the optimum) instead of (J^T J)^-1 RSS / (N - p).
     - `progress`: called as `progress(iteration, loss, text)` after each iteration; `text`
       gives the current parameter values by key with units (`values_text`).
+    - `jacobian_method` (Levenberg-Marquardt): ``"fixed-step"`` (default) the Jacobian by forward
+      mode through the fixed-step loop, the residual from the adaptive solve
+      (`_fixed_jacobian`; the accurate one from the iteration where a fixed-step solve
+      fails), or ``"adaptive"`` by forward mode through the adaptive solve.
 
     **Returns:** an `IdentifyResult`.  Raises `InputError` for bad keys, channels, bounds,
     sigmas or options.
@@ -259,6 +274,9 @@ def identify(
     if optimizer not in OPTIMIZERS:
         raise InputError(argument="optimizer", value=optimizer,
                          what=f"use one of {', '.join(OPTIMIZERS)}")
+    if jacobian_method not in JACOBIANS:
+        raise InputError(argument="jacobian_method", value=jacobian_method,
+                         what=f"use one of {', '.join(JACOBIANS)}")
     if max_iter < 1:
         raise InputError(argument="max_iter", value=max_iter, what="must be at least 1")
     if starts < 1:
@@ -277,7 +295,8 @@ def identify(
     sources = [entry["source"] for entry in info["logs"]]
     if optimizer == "lm":
         theta, J, r, r0, iterations, converged, history, extra = _run_lm(
-            problem, ys, n_res, max_iter, rtol, atol, progress, sources)  # fmt: skip
+            problem, ys, n_res, max_iter, rtol, atol, progress, sources,
+            jacobian_method=jacobian_method)  # fmt: skip
     else:
         from ._adam import run_adam
 
@@ -316,7 +335,8 @@ def identify(
         loss_history=history, wall_s=time.perf_counter() - t_start, warnings=warnings,
         params=fitted, theta=theta, theta0=theta0, jacobian=J, residual=r,
         optimizer=optimizer, info=info, stopped=extra["stopped"],
-        rejected_steps=extra["rejected_steps"],
+        rejected_steps=extra["rejected_steps"], jacobian_method=extra.get("jacobian_method", "adaptive"),
+        jacobian_fallback=extra.get("jacobian_fallback", []),
     )  # fmt: skip
 
 
@@ -333,7 +353,8 @@ def _removed_message(removed: Mapping) -> str:
     return "identify: " + "; ".join(parts)
 
 
-def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patience=4):
+def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patience=4,
+            jacobian_method="adaptive"):
     """Levenberg-Marquardt from Python, one jitted step per iteration (all starts at once).
 
     Stops a start when (a) optimistix's Cauchy test fires on an accepted step; (b) at an
@@ -353,6 +374,9 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
 
     solver = _lm_solver(rtol, atol)
     states = _lm_init(solver, ys, problem, n_res)
+    evaluate = (residuals_fixed_jacobian_status if jacobian_method == "fixed-step"
+                else residuals_jacobian_status)  # fmt: skip
+    fallback: list[int] = []  # iterations whose fixed-step Jacobian failed
     n_eff = sum(int(np.sum(np.asarray(log.weight) > 0)) for log in problem.logs)
     n_starts = ys.shape[0]
     done = np.zeros(n_starts, dtype=bool)
@@ -368,8 +392,13 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
     it = 0
     for it in range(1, max_iter + 1):
         was_done = done.copy()
-        ys, states, term, _, loss, trial = _lm_step(solver, ys, states, jnp.asarray(done),
-                                                    problem)  # fmt: skip
+        out = _lm_step(solver, ys, states, jnp.asarray(done), problem, evaluate)
+        if evaluate is not residuals_jacobian_status and not np.all(
+                np.asarray(out[-1]["jac_ok"]) | was_done):  # the fixed step failed: redo
+            evaluate = residuals_jacobian_status  # accurately, and so on to the end
+            fallback.append(it)
+            out = _lm_step(solver, ys, states, jnp.asarray(done), problem, evaluate)
+        ys, states, term, _, loss, trial = out
         trial = jax.tree.map(np.asarray, trial)
         loss = np.where(np.isfinite(np.asarray(loss)) & ~failed, np.asarray(loss), np.inf)
         if it == 1:
@@ -450,7 +479,9 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
                      f"although the Gauss-Newton step is longer than {STALL_TOL_SE:g} "
                      "standard error (a plateau or a poor start: not converged)",
             "": f"iteration budget ({max_iter}) spent"}.get(why[best], why[best])  # fmt: skip
-    extra = {"stopped": stop, "rejected_steps": rejected[best], "dropped_starts": dropped}
+    extra = {"stopped": stop, "rejected_steps": rejected[best], "dropped_starts": dropped,
+             "jacobian_method": "adaptive" if fallback[:1] == [1] else jacobian_method,
+             "jacobian_fallback": fallback[:1]}
     return np.asarray(ys[best]), J, r, r0, it, converged, history, extra
 
 
