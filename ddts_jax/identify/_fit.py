@@ -28,7 +28,7 @@ from ..model._commands import AbstractCommand
 from ..model._params import Params, set_value, validate_params
 from ..solving._options import SolverOptions
 from ..solving._status import Status
-from ._fixed_jacobian import JACOBIANS, residuals_fixed_jacobian_status
+from ._fixed_jacobian import JACOBIANS, FixedStepEvaluate, jacobian_step
 from ._logs import Log
 from ._loss import (
     build_problem,
@@ -171,7 +171,7 @@ def _gauss_newton_prediction(solver, y, r, J):
 @eqx.filter_jit
 def _lm_step(solver, ys, states, done, problem, evaluate):
     """One iteration of every start; `evaluate(theta, problem)` gives r, J, status, t_end
-    (`residuals_jacobian_status` or `residuals_fixed_jacobian_status`)."""
+    (`residuals_jacobian_status` or a `FixedStepEvaluate`)."""
 
     def one(y, state, finished):
         y_eval = state.y_eval  # the trial point optimistix evaluates in this step
@@ -335,7 +335,8 @@ def identify(
         loss_history=history, wall_s=time.perf_counter() - t_start, warnings=warnings,
         params=fitted, theta=theta, theta0=theta0, jacobian=J, residual=r,
         optimizer=optimizer, info=info, stopped=extra["stopped"],
-        rejected_steps=extra["rejected_steps"], jacobian_method=extra.get("jacobian_method", "adaptive"),
+        rejected_steps=extra["rejected_steps"],
+        jacobian_method=extra.get("jacobian_method", "adaptive"),
         jacobian_fallback=extra.get("jacobian_fallback", []),
     )  # fmt: skip
 
@@ -374,8 +375,9 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
 
     solver = _lm_solver(rtol, atol)
     states = _lm_init(solver, ys, problem, n_res)
-    evaluate = (residuals_fixed_jacobian_status if jacobian_method == "fixed-step"
-                else residuals_jacobian_status)  # fmt: skip
+    evaluate = residuals_jacobian_status
+    if jacobian_method == "fixed-step":
+        evaluate = FixedStepEvaluate(jacobian_step())
     fallback: list[int] = []  # iterations whose fixed-step Jacobian failed
     n_eff = sum(int(np.sum(np.asarray(log.weight) > 0)) for log in problem.logs)
     n_starts = ys.shape[0]

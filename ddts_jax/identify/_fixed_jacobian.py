@@ -15,11 +15,13 @@ where J^T r ~ 0, and r ~ 0 or orthogonal to J's error at a good fit).  Here
 A fixed step is stable only below a limit set by the fastest closed-loop poles: where the
 fixed-step solve of any log fails (non-finite state, stroke), J is returned as NaN and the
 caller (`_fit._run_lm`) redoes that iteration, and the rest of the fit, with the accurate
-forward-mode Jacobian (`_loss.residuals_jacobian_status`).
+forward-mode Jacobian (`_loss.residuals_jacobian_status`).  `FixedStepEvaluate` is what
+the iterations call.
 """
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -40,15 +42,15 @@ def jacobian_step() -> float:
     return step_for_accuracy(JACOBIAN_ACCURACY, "tsit5")
 
 
-def _fixed_step_sims(problem: Problem, theta):
-    """Simulated columns of every log by the fixed-step loop, and whether every solve
-    reached its end (a bool scalar)."""
+def _fixed_step_sims(problem: Problem, theta, dt: float):
+    """Simulated columns of every log by the fixed-step loop at step `dt`, and whether every
+    solve reached its end (a bool scalar)."""
     params = jax.tree.map(lambda a: jnp.asarray(a)[None], params_at(problem, theta))  # B = 1
     sims, ok = [], jnp.asarray(True)
     for log in problem.logs:
         groups = tuple(dict.fromkeys(g for g, _ in log.picks))
-        out = fixed_step_batch(params, log.command, log.t1, jacobian_step(), t0=log.t0,
-                               save_every=None, channels=groups, checkpoint_steps=False,
+        out = fixed_step_batch(params, log.command, log.t1, dt, t0=log.t0, save_every=None,
+                               channels=groups, checkpoint_steps=False,
                                save_times=sample_times(log.t0, log.t1, log.rate))  # fmt: skip
         sim = jnp.stack([out.channels[g][0, :, i] for g, i in log.picks], axis=1)
         if sim.shape != log.data.shape:  # the grid and the solver's sample times disagree
@@ -58,21 +60,28 @@ def _fixed_step_sims(problem: Problem, theta):
     return tuple(sims), ok
 
 
-def fixed_step_jacobian(theta, problem: Problem):
-    """J (N, p) of the residual by forward mode through the fixed-step loop (NaN where a
-    fixed-step solve failed)."""
+def fixed_step_jacobian(theta, problem: Problem, dt: float | None = None):
+    """J (N, p) of the residual by forward mode through the fixed-step loop at step `dt`
+    (default `jacobian_step()`); NaN where a fixed-step solve failed."""
+    dt = jacobian_step() if dt is None else float(dt)
 
     def f(th):
-        sims, ok = _fixed_step_sims(problem, th)
+        sims, ok = _fixed_step_sims(problem, th, dt)
         return _residuals_of(problem, sims), ok
 
     J, ok = jax.jacfwd(f, has_aux=True)(theta)
     return jnp.where(ok, J, jnp.nan)
 
 
-def residuals_fixed_jacobian_status(theta, problem: Problem):
-    """As `_loss.residuals_jacobian_status` (r (N,), J (N, p), per log the `Status` and the
-    time reached), with r, status and time from the adaptive solve and J from
-    `fixed_step_jacobian` (module docs)."""
-    sims, status, t_end = simulate_logs(problem, theta)
-    return _residuals_of(problem, sims), fixed_step_jacobian(theta, problem), status, t_end
+class FixedStepEvaluate(eqx.Module):
+    """`evaluate(theta, problem)` as `_loss.residuals_jacobian_status` (r (N,), J (N, p),
+    per log the `Status` and the time reached), with r, status and time from the adaptive
+    solve and J from `fixed_step_jacobian` at step `dt` (module docs).  A Module with one
+    static field, so that a compiled step is keyed by its `dt`."""
+
+    dt: float = eqx.field(static=True)
+
+    def __call__(self, theta, problem: Problem):
+        sims, status, t_end = simulate_logs(problem, theta)
+        J = fixed_step_jacobian(theta, problem, self.dt)
+        return _residuals_of(problem, sims), J, status, t_end
