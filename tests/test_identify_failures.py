@@ -169,6 +169,51 @@ def test_trial_step_into_a_failing_region_is_rejected(monkeypatch):
             "fake.csv: stroke limit exceeded at t = 0.25 s)") in text
 
 
+def test_failed_fixed_step_jacobian_falls_back_to_the_accurate_one(monkeypatch):
+    """Levenberg-Marquardt with the fixed-step Jacobian (here a fake: 10 % off, and NaN, as
+    where a fixed-step solve failed, for theta > -0.5): the iteration where it fails is done
+    again with the accurate Jacobian, which serves the rest of the fit; the fit converges
+    to the root of r = exp(theta) - e and records the iteration."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from ddts_jax.identify import _fit
+
+    class FakeLog(eqx.Module):
+        weight: jnp.ndarray
+
+    class FakeProblem(eqx.Module):
+        logs: tuple
+
+    def accurate(theta, problem):
+        x = theta[0]
+        ok = jnp.asarray(ddts.Status.OK, jnp.int32)[None]
+        return jnp.full(4, jnp.exp(x) - jnp.e), jnp.exp(x) * jnp.ones((4, 1)), ok, x[None]
+
+    class FakeFixed(eqx.Module):
+        dt: float = eqx.field(static=True)
+
+        def __call__(self, theta, problem):
+            r, J, status, t_end = accurate(theta, problem)
+            return r, jnp.where(theta[0] > -0.5, jnp.nan, 1.1 * J), status, t_end
+
+    monkeypatch.setattr(_fit, "residuals_jacobian_status", accurate)
+    monkeypatch.setattr(_fit, "FixedStepEvaluate", FakeFixed)
+    problem = FakeProblem(logs=(FakeLog(weight=jnp.ones((4, 1))),))
+    theta, _, r, _, iterations, converged, history, extra = _fit._run_lm(
+        problem, jnp.array([[-2.0]]), 4, 50, 1e-8, 1e-10, None, ["fake.csv"],
+        jacobian_method="fixed-step")  # fmt: skip
+    assert converged and abs(theta[0] - 1.0) < 1e-6, (theta, history)
+    assert extra["jacobian_method"] == "fixed-step"
+    assert len(extra["jacobian_fallback"]) == 1 and 2 <= extra["jacobian_fallback"][0]
+    assert all(b <= a for a, b in zip(history, history[1:]))
+
+
+def test_unknown_jacobian_method_is_an_input_error():
+    with pytest.raises(ddts.InputError, match="jacobian_method"):
+        identify([], ddts.load_params(), ("hydraulics.beta_e",), jacobian_method="exact")
+
+
 def test_rms_summary_keeps_positions_and_angles_apart():
     """The RMS residual per group: the pose as pose_position (m) and pose_angle (rad),
     never one figure of metres and radians (before: one 'pose' entry, unit 'm or rad')."""

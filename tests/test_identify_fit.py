@@ -8,6 +8,7 @@ Levenberg-Marquardt step compiles once for the module and the command reuses it.
 import json
 from pathlib import Path
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ import ddts_jax as ddts
 from ddts_jax.cli import main
 from ddts_jax.identify import identify, load_log
 from ddts_jax.identify._fit import _rj
+from ddts_jax.identify._fixed_jacobian import fixed_step_jacobian
 from ddts_jax.identify._loss import _residuals_of, build_problem
 from ddts_jax.identify._plot import _predict
 from ddts_jax.io import save_results
@@ -102,11 +104,16 @@ def test_jacobian_through_solve_matches_finite_differences(params, tight_problem
         return np.asarray(_residuals_of(problem, _predict(problem, jnp.asarray(th))))
 
     np.testing.assert_allclose(res(theta), np.asarray(r), atol=1e-4)  # batched vs plain solve
+    # the fast Jacobian of Levenberg-Marquardt (forward mode through the fixed-step loop at
+    # 5 ms): within 3 % of each column (the fixed step's error in the sensitivities)
+    J_fixed = np.asarray(eqx.filter_jit(fixed_step_jacobian)(theta, problem))
     h = 1e-3
     for j, e in enumerate(np.eye(len(KEYS))):
         fd = (res(theta + h * e) - res(theta - h * e)) / (2 * h)
         err = np.linalg.norm(J[:, j] - fd) / np.linalg.norm(fd)
         assert err < 1e-3, (KEYS[j], err)
+        err_fixed = np.linalg.norm(J_fixed[:, j] - fd) / np.linalg.norm(fd)
+        assert err_fixed < 3e-2, (KEYS[j], err_fixed)
     # the gradient of the loss 0.5 |r|^2 that Adam uses: J^T r, here at a point off the truth
     theta1 = theta + jnp.array([0.05, -0.05, 0.02])
     r1, J1 = _rj(theta1, problem)
@@ -114,6 +121,37 @@ def test_jacobian_through_solve_matches_finite_differences(params, tight_problem
     loss = lambda th: 0.5 * np.sum(res(th) ** 2)  # noqa: E731
     g_fd = [(loss(theta1 + h * e) - loss(theta1 - h * e)) / (2 * h) for e in np.eye(len(KEYS))]
     np.testing.assert_allclose(g, g_fd, rtol=0, atol=2e-3 * np.linalg.norm(g_fd))
+
+
+@pytest.fixture(scope="module")
+def noisy_log(params, command, tmp_path_factory):
+    """The log of `log_file` with white noise of 1e-5 m on l_p and 5e3 Pa on dp (the same
+    shapes: the compiled Levenberg-Marquardt step is reused)."""
+    sol = ddts.simulate(params, table_command(command), T1, rate=RATE)
+    rng = np.random.default_rng(3)
+    sol = eqx.tree_at(lambda s: (s.l_p, s.dp), sol,
+                      (sol.l_p + 1e-5 * rng.standard_normal(sol.l_p.shape),
+                       sol.dp + 5e3 * rng.standard_normal(sol.dp.shape)))  # fmt: skip
+    path = tmp_path_factory.mktemp("identify_noisy") / "log.csv"
+    save_results(sol, path)
+    return load_log(path)
+
+
+def test_fixed_step_jacobian_fit_matches_the_adaptive_one(params, noisy_log):
+    """Levenberg-Marquardt with the fast Jacobian (the default: fixed-step loop) against the
+    accurate one (forward mode through the adaptive solve) on a noisy log: the fitted values
+    within 0.1 %, the standard errors within 5 % (issue 20's constraint)."""
+    kw = dict(channels=CHANNELS, max_iter=30, sigma={"l_p": 1e-5, "dp": 5e3})
+    fast = identify([noisy_log], perturbed(params), KEYS, **kw)
+    accurate = identify([noisy_log], perturbed(params), KEYS, jacobian_method="adaptive", **kw)
+    assert fast.converged and accurate.converged
+    assert (fast.jacobian_method, fast.jacobian_fallback) == ("fixed-step", [])
+    assert accurate.jacobian_method == "adaptive"
+    np.testing.assert_allclose(fast.estimate, accurate.estimate, rtol=1e-3)
+    np.testing.assert_allclose(fast.std_error, accurate.std_error, rtol=5e-2)
+    # the noise is real: the estimates are off the truth by about their standard errors
+    assert np.all(np.abs(accurate.estimate - truth_values(params)) < 5 * accurate.std_error)
+    assert np.all(accurate.std_error > 1e-6 * accurate.estimate)
 
 
 def test_adam_decreases_the_loss(params, log_file):
