@@ -55,22 +55,28 @@ EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
           "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
           "/jax/core/compile/backend_compile_duration": "compile_s"}
 split = {v: 0.0 for v in EVENTS.values()}
+traced = []
 def listener(event, duration, **kw):
     if event in EVENTS:
         split[EVENTS[event]] += duration
+    if event == "/jax/core/compile/jaxpr_trace_duration":
+        traced.append(str(kw.get("fun_name")))
 mon.register_event_duration_secs_listener(listener)
 log, params = load_log("log.csv", channels=["l_p", "dp"]), load_params("init.toml")
 def fit():
     stamps = []
     for k in split:
         split[k] = 0.0
+    traced.clear()
     t0 = time.perf_counter()
     res = identify([log], params, keys, channels=["l_p", "dp"], max_iter=30,
                    jacobian_method=method,
                    progress=lambda i, loss, text: stamps.append(time.perf_counter()))
     wall = time.perf_counter() - t0
     per_it = np.diff([t0] + stamps).tolist()
-    return res, wall, per_it, dict(split)
+    big = sorted({f for f in traced if f.startswith("_lm")})
+    return res, wall, per_it, {**split, "lm_traces": {f: traced.count(f) for f in big},
+                               "traces": len(traced)}
 res, wall_first, per_it_first, split_first = fit()
 res, wall_warm, per_it_warm, split_warm = fit()
 h = res.loss_history

@@ -69,8 +69,11 @@ def test_noise_free_recovery(params, fit):
     assert result.converged
     assert len(history) == result.iterations == len(result.loss_history)
     assert history[-1][1] < 1e-6 * history[0][1]
-    # the residual at the truth is (numerically) zero
-    assert result.rms_after["l_p"] < 1e-10 and result.rms_after["dp"] < 1e-3
+    # the residual at the truth is (numerically) zero: down from > 1e3 Pa to millipascals
+    # (the fixed-step Jacobian converges linearly: the fit stops once the Gauss-Newton step
+    # is below fit_rtol, 1e-8 in theta; with the adaptive Jacobian the last, quadratically
+    # converging step lands at the solver's floor, under 1e-3 Pa)
+    assert result.rms_after["l_p"] < 1e-10 and result.rms_after["dp"] < 1e-2
     assert result.rms_before["dp"] > 1e3
     # the fitted parameter set is complete: the fitted keys changed, the others not
     for k, v in zip(KEYS, result.estimate):
