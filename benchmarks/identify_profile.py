@@ -9,12 +9,13 @@ initial file 10 % off on six keys, channels l_p and dp, at most 30 iterations), 
 warm), and then, jitted apart, one residual (`residuals_plain`: the adaptive primal solves),
 one residual and Jacobian by forward mode through the adaptive solve
 (`residuals_and_jacobian`) and one fixed-step Jacobian (`fixed_step_jacobian`), each the
-best of 2 warm calls.  Reported per method: iterations, residual and Jacobian evaluations
-(one of each per iteration, plus a repeat where a fixed-step Jacobian failed), seconds per
-iteration (from the progress callback), trace / lower / compile seconds (JAX's monitoring
-events) of the first fit, the warm fit's wall time, estimates and standard errors, and
-whether a loss repeats after convergence (the symptom of issue 20).  In the same run, one
-warm 10 s `simulate` (latency.py's measurement) gives the ratios.
+best of 2 warm calls (in the first method's process only).  Reported per method:
+iterations, residual and Jacobian evaluations (one of each per iteration, plus a repeat
+where a fixed-step Jacobian failed), seconds per iteration (from the progress callback),
+trace / lower / compile seconds (JAX's monitoring events) of the first fit, the warm fit's
+wall time, estimates and standard errors, and whether a loss repeats after convergence (the
+symptom of issue 20).  In the same run, one warm 10 s `simulate` (latency.py's
+measurement) gives the ratios.
 
     python benchmarks/identify_profile.py [--t1 10] [--methods fixed-step,adaptive]
 
@@ -90,10 +91,12 @@ def best_of(f):
         t = time.perf_counter(); jax.block_until_ready(f(theta, problem))
         ts.append(time.perf_counter() - t)
     return min(ts)
-parts = {"residual_s": best_of(eqx.filter_jit(residuals_plain)),
-         "adaptive_residual_and_jacobian_s": best_of(eqx.filter_jit(residuals_and_jacobian)),
-         "fixed_step_jacobian_s": best_of(eqx.filter_jit(fixed_step_jacobian)),
-         "fixed_step_dt_s": jacobian_step()}
+parts = None
+if sys.argv[3] == "parts":  # (once per run: the same programs for every method)
+    parts = {"residual_s": best_of(eqx.filter_jit(residuals_plain)),
+             "adaptive_residual_and_jacobian_s": best_of(eqx.filter_jit(residuals_and_jacobian)),
+             "fixed_step_jacobian_s": best_of(eqx.filter_jit(fixed_step_jacobian)),
+             "fixed_step_dt_s": jacobian_step()}
 evals = res.iterations + len(res.jacobian_fallback)
 print("PROFILE " + json.dumps({
     "method": method, "jacobian_method_used": res.jacobian_method,
@@ -144,9 +147,9 @@ def main(argv=None) -> int:
         out["one_10s_simulate_after_compile_s"] = one
         print(f"one warm 10 s simulate: {one:.3f} s", flush=True)
         rows = {}
-        for method in args.methods.split(","):
+        for k, method in enumerate(args.methods.split(",")):
             t = time.perf_counter()
-            text = run_child(CHILD, [method, keys], work, env)
+            text = run_child(CHILD, [method, keys, "parts" if k == 0 else "-"], work, env)
             row = json.loads([x for x in text.splitlines() if x.startswith("PROFILE ")][-1][8:])
             row["process_s"] = time.perf_counter() - t
             row["warm_fit_x_one_10s_simulate"] = row["warm_fit_s"] / one
@@ -156,7 +159,8 @@ def main(argv=None) -> int:
                   f" (trace {row['first_fit_split']['trace_s']:.1f}, lower "
                   f"{row['first_fit_split']['lower_s']:.1f}, compile "
                   f"{row['first_fit_split']['compile_s']:.1f}), warm {row['warm_fit_s']:.1f} s "
-                  f"= {row['warm_fit_x_one_10s_simulate']:.0f}x one simulate; parts "
+                  f"= {row['warm_fit_x_one_10s_simulate']:.0f}x one simulate; "
+                  f"{row['warm_per_iteration_s']} s per warm iteration; parts "
                   f"{json.dumps(row['parts_warm'])}", flush=True)  # fmt: skip
         out["methods"] = rows
         if "fixed-step" in rows and "adaptive" in rows:
