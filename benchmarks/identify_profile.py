@@ -51,7 +51,7 @@ from ddts_jax.identify._fixed_jacobian import fixed_step_jacobian, jacobian_step
 from ddts_jax.identify._loss import (build_problem, residuals_and_jacobian, residuals_plain,
                                      to_theta, initial_values)
 from ddts_jax.io import load_params
-method, keys = sys.argv[1], sys.argv[2].split(",")
+method, keys = sys.argv[1], sys.argv[2].split(",")  # method: comma-separated
 EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
           "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
           "/jax/core/compile/backend_compile_duration": "compile_s"}
@@ -64,7 +64,7 @@ def listener(event, duration, **kw):
         traced.append(str(kw.get("fun_name")))
 mon.register_event_duration_secs_listener(listener)
 log, params = load_log("log.csv", channels=["l_p", "dp"]), load_params("init.toml")
-def fit():
+def fit(method):
     stamps = []
     for k in split:
         split[k] = 0.0
@@ -78,10 +78,12 @@ def fit():
     big = sorted({f for f in traced if f.startswith("_lm")})
     return res, wall, per_it, {**split, "lm_traces": {f: traced.count(f) for f in big},
                                "traces": len(traced)}
-res, wall_first, per_it_first, split_first = fit()
-res, wall_warm, per_it_warm, split_warm = fit()
-h = res.loss_history
-repeats = sum(1 for a, b in zip(h, h[1:]) if abs(a - b) <= 1e-12 * abs(a))
+methods = method.split(",")
+first = {m: fit(m) for m in methods}  # each traces and compiles its programs
+warm = {m: [] for m in methods}
+for _ in range(int(sys.argv[4])):  # warm fits, the methods interleaved (the same load)
+    for m in methods:
+        warm[m].append(fit(m))
 problem, _ = build_problem([log], params, keys, channels=["l_p", "dp"])
 theta = to_theta(problem, initial_values(problem))
 def best_of(f):
@@ -97,18 +99,26 @@ if sys.argv[3] == "parts":  # (once per run: the same programs for every method)
              "adaptive_residual_and_jacobian_s": best_of(eqx.filter_jit(residuals_and_jacobian)),
              "fixed_step_jacobian_s": best_of(eqx.filter_jit(fixed_step_jacobian)),
              "fixed_step_dt_s": jacobian_step()}
-evals = res.iterations + len(res.jacobian_fallback)
-print("PROFILE " + json.dumps({
-    "method": method, "jacobian_method_used": res.jacobian_method,
-    "jacobian_fallback": res.jacobian_fallback, "iterations": res.iterations,
-    "residual_evaluations": evals, "jacobian_evaluations": evals,
-    "converged": res.converged, "stopped": res.stopped,
-    "loss_history": h, "loss_repeats_after_converged": repeats,
-    "first_fit_s": wall_first, "first_fit_per_iteration_s": per_it_first,
-    "first_fit_split": split_first, "warm_fit_s": wall_warm,
-    "warm_per_iteration_s": per_it_warm, "warm_fit_split": split_warm,
-    "parts_warm": parts, "keys": list(res.keys), "estimate": res.estimate.tolist(),
-    "std_error": res.std_error.tolist()}))
+rows = {}
+for m in methods:
+    res, wall_first, per_it_first, split_first = first[m]
+    h = res.loss_history
+    repeats = sum(1 for a, b in zip(h, h[1:]) if abs(a - b) <= 1e-12 * abs(a))
+    evals = res.iterations + len(res.jacobian_fallback)
+    w = min(warm[m], key=lambda x: x[1])
+    rows[m] = {
+        "method": m, "jacobian_method_used": res.jacobian_method,
+        "jacobian_fallback": res.jacobian_fallback, "iterations": res.iterations,
+        "residual_evaluations": evals, "jacobian_evaluations": evals,
+        "converged": res.converged, "stopped": res.stopped,
+        "loss_history": h, "loss_repeats_after_converged": repeats,
+        "first_fit_s": wall_first, "first_fit_per_iteration_s": per_it_first,
+        "first_fit_split": split_first, "warm_fit_s": w[1],
+        "warm_fit_all_s": [x[1] for x in warm[m]],
+        "warm_per_iteration_s": w[2], "warm_fit_split": w[3],
+        "parts_warm": parts, "keys": list(res.keys), "estimate": res.estimate.tolist(),
+        "std_error": res.std_error.tolist()}
+print("PROFILE " + json.dumps(rows))
 """
 
 
@@ -131,6 +141,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--t1", type=float, default=10.0, help="log length, s (default 10)")
     ap.add_argument("--methods", default="fixed-step,adaptive")
+    ap.add_argument("--rounds", type=int, default=2, help="warm fits per method (default 2)")
+    ap.add_argument("--no-parts", action="store_true", help="leave the parts out")
     ap.add_argument("--out", type=Path, default=HERE / "identify_profile.json")
     args = ap.parse_args(argv)
     env = child_env()
@@ -146,15 +158,14 @@ def main(argv=None) -> int:
         one = float(run_child(_ONE_RUN, [], work, env).split()[-1])
         out["one_10s_simulate_after_compile_s"] = one
         print(f"one warm 10 s simulate: {one:.3f} s", flush=True)
-        rows = {}
-        for k, method in enumerate(args.methods.split(",")):
-            t = time.perf_counter()
-            text = run_child(CHILD, [method, keys, "parts" if k == 0 else "-"], work, env)
-            row = json.loads([x for x in text.splitlines() if x.startswith("PROFILE ")][-1][8:])
-            row["process_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        text = run_child(CHILD, [args.methods, keys, "-" if args.no_parts else "parts",
+                                 str(args.rounds)], work, env)  # fmt: skip
+        rows = json.loads([x for x in text.splitlines() if x.startswith("PROFILE ")][-1][8:])
+        out["process_s"] = time.perf_counter() - t
+        for method, row in rows.items():
             row["warm_fit_x_one_10s_simulate"] = row["warm_fit_s"] / one
             row["first_fit_x_one_10s_simulate"] = row["first_fit_s"] / one
-            rows[method] = row
             print(f"{method}: {row['iterations']} iterations, first fit {row['first_fit_s']:.1f} s"
                   f" (trace {row['first_fit_split']['trace_s']:.1f}, lower "
                   f"{row['first_fit_split']['lower_s']:.1f}, compile "
