@@ -28,7 +28,7 @@ from ..model._commands import AbstractCommand
 from ..model._params import Params, set_value, validate_params
 from ..solving._options import SolverOptions
 from ..solving._status import Status
-from ._fixed_jacobian import JACOBIANS, FixedStepEvaluate, jacobian_step
+from ._fixed_jacobian import JACOBIANS, FixedStepEvaluate, accurate_jacobian, jacobian_step
 from ._logs import Log
 from ._loss import (
     build_problem,
@@ -263,7 +263,8 @@ def identify(
     - `jacobian_method` (Levenberg-Marquardt): ``"fixed-step"`` (default) the Jacobian by forward
       mode through the fixed-step loop, the residual from the adaptive solve
       (`_fixed_jacobian`; the accurate one from the iteration where a fixed-step solve
-      fails), or ``"adaptive"`` by forward mode through the adaptive solve.
+      fails; the covariance from one accurate Jacobian at the optimum), or ``"adaptive"`` by
+      forward mode through the adaptive solve.
 
     **Returns:** an `IdentifyResult`.  Raises `InputError` for bad keys, channels, bounds,
     sigmas or options.
@@ -303,7 +304,8 @@ def identify(
         theta, J, r, r0, iterations, converged, history, extra = run_adam(
             problem, ys, max_iter, learning_rate, rtol, progress, sources)  # fmt: skip
 
-    # uncertainty
+    if extra.get("jacobian_method") == "fixed-step":  # the covariance: the accurate J
+        J = accurate_jacobian(problem, theta, J)
     gn = gauss_newton_covariance(J, r, noise_known=noise_known)
     dv = np.abs(np.asarray(dvalue_dtheta(problem, jnp.asarray(theta))))
     estimate = np.asarray(from_theta(problem, jnp.asarray(theta)))

@@ -16,7 +16,9 @@ A fixed step is stable only below a limit set by the fastest closed-loop poles: 
 fixed-step solve of any log fails (non-finite state, stroke), J is returned as NaN and the
 caller (`_fit._run_lm`) redoes that iteration, and the rest of the fit, with the accurate
 forward-mode Jacobian (`_loss.residuals_jacobian_status`).  `FixedStepEvaluate` is what
-the iterations call.
+the iterations call.  The covariance (standard errors, intervals, correlations) is always
+taken from the accurate Jacobian at the optimum (`accurate_jacobian`: one forward-mode
+adaptive solve after the iterations).
 """
 
 from __future__ import annotations
@@ -24,11 +26,12 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..solving._fixed_batch import fixed_step_batch, step_for_accuracy
 from ..solving._segments import sample_times
 from ..solving._status import Status
-from ._loss import Problem, _residuals_of, params_at, simulate_logs
+from ._loss import Problem, _residuals_of, params_at, residuals_jacobian_status, simulate_logs
 
 #: leg-length accuracy (m, over 10 s of the reference facility) of the fixed step used for
 #: the Jacobian: `step_for_accuracy` gives 5 ms (Tsit5), inside its stability limit with a
@@ -85,3 +88,16 @@ class FixedStepEvaluate(eqx.Module):
         sims, status, t_end = simulate_logs(problem, theta)
         J = fixed_step_jacobian(theta, problem, self.dt)
         return _residuals_of(problem, sims), J, status, t_end
+
+
+_accurate = eqx.filter_jit(residuals_jacobian_status)
+
+
+def accurate_jacobian(problem: Problem, theta, J_fixed):
+    """The accurate Jacobian (forward mode through the adaptive solve) at the optimum
+    `theta`, for the covariance (the standard errors then match the Cramer-Rao bound of
+    the adaptive residual, `tests/test_identify_joint.py`); `J_fixed` where that solve
+    fails."""
+    _, J, status, _ = _accurate(jnp.asarray(theta), problem)
+    J = np.asarray(J)
+    return J if np.all(np.asarray(status) == Status.OK) and np.all(np.isfinite(J)) else J_fixed
