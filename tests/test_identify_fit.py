@@ -69,11 +69,8 @@ def test_noise_free_recovery(params, fit):
     assert result.converged
     assert len(history) == result.iterations == len(result.loss_history)
     assert history[-1][1] < 1e-6 * history[0][1]
-    # the residual at the truth is (numerically) zero: down from > 1e3 Pa to millipascals
-    # (the fixed-step Jacobian converges linearly: the fit stops once the Gauss-Newton step
-    # is below fit_rtol, 1e-8 in theta; with the adaptive Jacobian the last, quadratically
-    # converging step lands at the solver's floor, under 1e-3 Pa)
-    assert result.rms_after["l_p"] < 1e-10 and result.rms_after["dp"] < 1e-2
+    # the residual at the truth is (numerically) zero
+    assert result.rms_after["l_p"] < 1e-10 and result.rms_after["dp"] < 1e-3
     assert result.rms_before["dp"] > 1e3
     # the fitted parameter set is complete: the fitted keys changed, the others not
     for k, v in zip(KEYS, result.estimate):
@@ -142,12 +139,12 @@ def noisy_log(params, command, tmp_path_factory):
 
 
 def test_fixed_step_jacobian_fit_matches_the_adaptive_one(params, noisy_log):
-    """Levenberg-Marquardt with the fast Jacobian (the default: fixed-step loop) against the
-    accurate one (forward mode through the adaptive solve) on a noisy log: the fitted values
+    """Levenberg-Marquardt with the fast Jacobian (`jacobian_method="fixed-step"`) against
+    the accurate one (the default: forward mode through the adaptive solve) on a noisy log: the fitted values
     within 0.1 %, the standard errors within 5 % (issue 20's constraint)."""
     kw = dict(channels=CHANNELS, max_iter=30, sigma={"l_p": 1e-5, "dp": 5e3})
-    fast = identify([noisy_log], perturbed(params), KEYS, **kw)
-    accurate = identify([noisy_log], perturbed(params), KEYS, jacobian_method="adaptive", **kw)
+    fast = identify([noisy_log], perturbed(params), KEYS, jacobian_method="fixed-step", **kw)
+    accurate = identify([noisy_log], perturbed(params), KEYS, **kw)
     assert fast.converged and accurate.converged
     assert (fast.jacobian_method, fast.jacobian_fallback) == ("fixed-step", [])
     assert accurate.jacobian_method == "adaptive"

@@ -233,7 +233,7 @@ def identify(
     skip: float = 0.0,
     noise_known: bool = False,
     progress: Callable[[int, float, str], None] | None = None,
-    jacobian_method: str = "fixed-step",
+    jacobian_method: str = "adaptive",
     **removed,
 ) -> IdentifyResult:
     """Fit `keys` of `params` so that simulations reproduce the logs.
@@ -260,11 +260,12 @@ def identify(
       Cramer-Rao bound at the optimum) instead of (J^T J)^-1 RSS / (N - p).
     - `progress`: called as `progress(iteration, loss, text)` after each iteration; `text`
       gives the current parameter values by key with units (`values_text`).
-    - `jacobian_method` (Levenberg-Marquardt): ``"fixed-step"`` (default) the Jacobian by forward
-      mode through the fixed-step loop, the residual from the adaptive solve
-      (`_fixed_jacobian`; the accurate one from the iteration where a fixed-step solve
-      fails; the covariance from one accurate Jacobian at the optimum), or ``"adaptive"`` by
-      forward mode through the adaptive solve.
+    - `jacobian_method` (Levenberg-Marquardt): ``"adaptive"`` (default) the Jacobian by
+      forward mode through the adaptive solve, or ``"fixed-step"`` by forward mode through
+      the fixed-step loop, the residual from the adaptive solve (`_fixed_jacobian`; the
+      accurate one from the iteration where a fixed-step solve fails; the covariance from
+      one accurate Jacobian at the optimum): faster per iteration when warm, slower to
+      compile (docs/identify.md).
 
     **Returns:** an `IdentifyResult`.  Raises `InputError` for bad keys, channels, bounds,
     sigmas or options.
