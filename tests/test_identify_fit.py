@@ -140,8 +140,9 @@ def noisy_log(params, command, tmp_path_factory):
 
 def test_fixed_step_jacobian_fit_matches_the_adaptive_one(params, noisy_log):
     """Levenberg-Marquardt with the fast Jacobian (`jacobian_method="fixed-step"`) against
-    the accurate one (the default: forward mode through the adaptive solve) on a noisy log: the fitted values
-    within 0.1 %, the standard errors within 5 % (issue 20's constraint)."""
+    the accurate one (the default: forward mode through the adaptive solve) on a noisy log:
+    the fitted values within 0.1 %, the standard errors within 5 % (issue 20's
+    constraint)."""
     kw = dict(channels=CHANNELS, max_iter=30, sigma={"l_p": 1e-5, "dp": 5e3})
     fast = identify([noisy_log], perturbed(params), KEYS, jacobian_method="fixed-step",
                     **kw)  # fmt: skip
