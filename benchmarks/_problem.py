@@ -100,6 +100,22 @@ def jax_setup():
     return jax, d, time.perf_counter() - t
 
 
+def grad_theta(d, params):
+    """(theta0, with_theta): the `GRAD_KEYS` values of `params` as one array, and
+    `with_theta(theta, p)`, p with those keys set from theta (the gradient benchmarks'
+    parameter vector)."""
+    import jax.numpy as jnp
+
+    theta0 = jnp.stack([jnp.asarray(d.get_value(params, k)) for k in GRAD_KEYS])
+
+    def with_theta(theta, p):
+        for i, key in enumerate(GRAD_KEYS):
+            p = d.set_value(p, key, theta[i])
+        return p
+
+    return theta0, with_theta
+
+
 def perturbed(d, params, f):
     for i, key in enumerate(PERTURB_KEYS):
         params = d.set_value(params, key, d.get_value(params, key) * f[i])

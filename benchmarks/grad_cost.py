@@ -53,17 +53,12 @@ def child(variant: str, repeats: int, core: int) -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from _problem import GRAD_KEYS
+    from _problem import GRAD_KEYS, grad_theta
 
     import ddts_jax as d
 
     params, command = d.load_params(), d.load_command()
-    theta0 = jnp.stack([jnp.asarray(d.get_value(params, k)) for k in GRAD_KEYS])
-
-    def with_theta(theta, p):
-        for i, key in enumerate(GRAD_KEYS):
-            p = d.set_value(p, key, theta[i])
-        return p
+    theta0, with_theta = grad_theta(d, params)
 
     variant, _, rate = variant.partition("@")  # "@<Hz>": another output rate
     rate = float(rate) if rate else RATE

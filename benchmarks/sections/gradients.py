@@ -8,7 +8,7 @@ import statistics
 import time
 
 from _harness import emit, summary
-from _problem import GRAD_KEYS, T_BATCH, jax_setup
+from _problem import GRAD_KEYS, T_BATCH, grad_theta, jax_setup
 
 
 def w_gradients(a: dict) -> None:
@@ -20,12 +20,7 @@ def w_gradients(a: dict) -> None:
     import numpy as np
 
     params, command = d.load_params(), d.load_command()
-    theta0 = jnp.stack([jnp.asarray(d.get_value(params, k)) for k in GRAD_KEYS])
-
-    def with_theta(theta, p):
-        for i, key in enumerate(GRAD_KEYS):
-            p = d.set_value(p, key, theta[i])
-        return p
+    theta0, with_theta = grad_theta(d, params)
 
     def residuals(theta, p, c, adjoint=None):
         sol = d.simulate(with_theta(theta, p), c, T_BATCH, throw=False, adjoint=adjoint)
