@@ -1,14 +1,18 @@
 """A/B of how `fixed_step_batch` combines a Runge-Kutta step's stages (issue 21 "an
-integrator step with no overhead", issue 22 item 1): three implementations of the same step
+integrator step with no overhead", issue 22 item 1): five implementations of the same step
 (the same diffrax Tsit5 tableau, results equal to rounding):
 
 - ``sums``: running stage sums by fused multiply-adds into a shift register of pending
   stage inputs, no dynamically indexed stage buffer, no tensordot (`sums_step`);
 - ``buffer``: the stage derivatives in an (S, B, 90) buffer, each stage input a tensordot of
-  a tableau row with it (the code before `_rk.py`, `buffer_step`);
-- ``diffrax``: diffrax's own `Tsit5().step` in the scan, FSAL state passed in
-  (`diffrax_step`: the same code as the library's `ddts_jax.solving._rk.rk_step`, kept apart so
-  that the variants measured stay fixed).
+  a tableau row with it (the library's step until issue 22, `buffer_step`);
+- ``diffrax``: diffrax's own `Tsit5().step` in the scan, FSAL state passed in, with its
+  default (checkpointed) stage loop (`diffrax_step`):
+  what `ddts_jax.solving._rk.rk_step` runs by default since issue 22 (kept apart here so
+  that the variants measured stay fixed);
+- ``lax``: the same with `scan_kind="lax"` (what `rk_step` runs with
+  `adjoint=diffrax.ForwardMode()`, as the sweep's `--accuracy` chunks do);
+- ``bounded``: the same with `scan_kind="bounded"` (`diffrax.DirectAdjoint()`: both modes).
 
 Each (variant, XLA flags) pair runs in a fresh process pinned to one core (`claim_core`,
 else the core by position; `--parallel` such processes at once, each on a core of its own),
@@ -42,7 +46,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-VARIANTS = ("sums", "buffer", "diffrax")
+VARIANTS = ("sums", "buffer", "diffrax", "lax", "bounded")
 
 
 # ------------------------------------------------------------------ the alternative steps
@@ -91,8 +95,10 @@ def sums_step(solver, f, t, h, y0, f0, theta=None):
     return Step(y1, err, f1, yth)
 
 
-def buffer_step(solver, f, t, h, y0, f0, theta=None):
-    """`rk_step`'s contract with a stage buffer and tensordot (the pre-`_rk.py` form)."""
+def buffer_step(solver, f, t, h, y0, f0, theta=None, stages=False):
+    """`rk_step`'s contract with a stage buffer and tensordot (the library's step until issue
+    22 made it diffrax's own); `stages`: return (Step, the (S, ...) stage derivatives), for
+    experiments/exp7_shared_step_rk.py."""
     import jax
     import jax.numpy as jnp
 
@@ -111,16 +117,23 @@ def buffer_step(solver, f, t, h, y0, f0, theta=None):
     yth = None
     if theta is not None:
         yth = y0[None] + h * jnp.einsum("mi,i...->m...", dense_weights(solver, theta), ks)
-    return Step(y1, h * jnp.tensordot(e_, ks, axes=1), ks[-1], yth)
+    step = Step(y1, h * jnp.tensordot(e_, ks, axes=1), ks[-1], yth)
+    return (step, ks) if stages else step
 
 
-def diffrax_step(solver, f, t, h, y0, f0, theta=None):
-    """`rk_step`'s contract by diffrax's own `solver.step` (FSAL state (False, f0))."""
+def diffrax_step(solver, f, t, h, y0, f0, theta=None, scan_kind=None):
+    """`rk_step`'s contract by diffrax's own `solver.step` (FSAL state (False, f0)), its
+    stage loop of `scan_kind` (None: diffrax's default, checkpointed)."""
     import diffrax
+    import equinox as eqx
     import jax
     import jax.numpy as jnp
 
     from ddts_jax.solving._rk import Step
+
+    if scan_kind is not None:
+        solver = eqx.tree_at(lambda s: s.scan_kind, solver, scan_kind,
+                             is_leaf=lambda x: x is None)  # fmt: skip
 
     term = diffrax.ODETerm(lambda tt, y, args: f(tt, y))
     y1, y_err, dense, (_, f1), _ = solver.step(term, t, t + h, y0, None,
@@ -130,6 +143,16 @@ def diffrax_step(solver, f, t, h, y0, f0, theta=None):
         interp = solver.interpolation_cls(t0=t, t1=t + h, **dense)
         yth = jax.vmap(interp.evaluate)(t + jnp.asarray(theta) * h)
     return Step(y1, y_err, f1, yth)
+
+
+def lax_step(solver, f, t, h, y0, f0, theta=None):
+    """`diffrax_step` with the lax stage loop."""
+    return diffrax_step(solver, f, t, h, y0, f0, theta, scan_kind="lax")
+
+
+def bounded_step(solver, f, t, h, y0, f0, theta=None):
+    """`diffrax_step` with the bounded stage loop."""
+    return diffrax_step(solver, f, t, h, y0, f0, theta, scan_kind="bounded")
 
 
 # ------------------------------------------------------------------ child process
@@ -145,7 +168,8 @@ def child(variant: str, Bs: list[int], t1: float, core: int) -> dict:
     import ddts_jax.solving._fixed_batch as fb
 
     # this process only (a benchmark's own process)
-    fb.rk_step = {"sums": sums_step, "buffer": buffer_step, "diffrax": diffrax_step}[variant]
+    fb.rk_step = {"sums": sums_step, "buffer": buffer_step, "diffrax": diffrax_step,
+                  "lax": lax_step, "bounded": bounded_step}[variant]
     p, c = d.load_params(), d.load_command()
     dt = d.step_for_accuracy(1e-6)
     out = {"variant": variant, "core": claimed if claimed is not None else core,

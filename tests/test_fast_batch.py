@@ -125,25 +125,34 @@ def test_failures_isolated(params, command):
 
 
 def test_gradient_matches_finite_differences(params, command):
+    """`jax.grad` (the default adjoint, reverse mode) against central differences, and
+    `jax.jvp` with `adjoint=diffrax.ForwardMode()` (the stage loop of forward mode) against
+    both."""
+    import diffrax
+
     key = "hydraulics.beta_e"
     v0 = float(ddts_jax.get_value(params, key))
 
-    def loss(v):
+    def loss(v, **kw):
         p = jax.tree.map(lambda x: x[None] if eqx.is_array(x) else x,
                          ddts_jax.set_value(params, key, v))  # fmt: skip
-        r = fixed_step_batch(p, command, 0.1, DT, method="rk4", channels=("l_p", "l_c"))
+        r = fixed_step_batch(p, command, 0.1, DT, method="rk4", channels=("l_p", "l_c"), **kw)
         return jnp.mean((r.channels["l_p"] - r.channels["l_c"]) ** 2)
 
     g = float(jax.jit(jax.grad(loss))(v0))
     # one compiled forward-mode program gives both the loss (for the differences) and its
     # forward-mode derivative (jax.jvp, what jax.jacfwd runs for a scalar)
-    value_and_tangent = jax.jit(lambda v: jax.jvp(loss, (v,), (jnp.ones_like(v),)))
+    value_and_tangent = jax.jit(lambda v: jax.jvp(
+        lambda x: loss(x, adjoint=diffrax.ForwardMode()), (v,), (jnp.ones_like(v),)))
     h = 1e-4 * v0
     v = jnp.asarray([v0 + h, v0 - h, v0])
     (Lp, _), (Lm, _), (_, gf) = (value_and_tangent(x) for x in v)
     fd = (float(Lp) - float(Lm)) / (2 * h)
     assert g == pytest.approx(fd, rel=1e-4)
     assert float(gf) == pytest.approx(g, rel=1e-8)
+    # the default (reverse-mode) stage loop has no forward mode: JAX says so
+    with pytest.raises(TypeError, match="forward-mode"):
+        jax.jvp(loss, (jnp.asarray(v0),), (jnp.asarray(1.0),))
 
 
 def test_step_table_is_the_measurement():

@@ -169,7 +169,11 @@ def w_tp(a: dict) -> None:
         out = jax.block_until_ready(compiled[name](params, command, f))
         info[name] = {"trace_s": t_trace, "compile_s": time.perf_counter() - t,
                       "steps": int(np.max(np.asarray(out[1]))),
-                      "finite": bool(np.all(np.isfinite(np.asarray(out[0]))))}  # fmt: skip
+                      "finite": bool(np.all(np.isfinite(np.asarray(out[0])))),
+                      # the single-kernel loop setting in effect (XLA_FLAGS parsed to its
+                      # end: every flag after a stray token was ignored before issue 21)
+                      "small_call_in_compiled_text":
+                          "small_call" in (compiled[name].as_text() or "")}  # fmt: skip
         print(f"{name}: trace {t_trace:.1f} s, compile+1st run {info[name]['compile_s']:.1f} s",
               flush=True)  # fmt: skip
     if a.get("core") is not None:

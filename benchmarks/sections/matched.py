@@ -225,7 +225,9 @@ def sec_xla(res, rounds):
                        "speedup_vs_base": base / statistics.median(walls[k]),
                        "compile": kids[k]["tp"]["info"]} for k in ws}  # fmt: skip
     for k, row in out["rows"].items():
-        log(f"xla {k}: {row['sim_s_per_s']:.0f} sim-s/s ({row['speedup_vs_base']:.3f}x)")
+        row["xla_flags_seen"] = kids[k]["tp"]["xla_flags"]
+        log(f"xla {k}: {row['sim_s_per_s']:.0f} sim-s/s ({row['speedup_vs_base']:.3f}x), "
+            f"small_call {row['compile']['lean_rk4_dt3.6ms'].get('small_call_in_compiled_text')}")
 
 
 def section(ctx: dict) -> dict:

@@ -23,6 +23,7 @@ adaptive solve after the iterations).
 
 from __future__ import annotations
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -54,6 +55,7 @@ def _fixed_step_sims(problem: Problem, theta, dt: float):
         groups = tuple(dict.fromkeys(g for g, _ in log.picks))
         out = fixed_step_batch(params, log.command, log.t1, dt, t0=log.t0, save_every=None,
                                channels=groups, checkpoint_steps=False,
+                               adjoint=diffrax.ForwardMode(),
                                save_times=sample_times(log.t0, log.t1, log.rate))  # fmt: skip
         sim = jnp.stack([out.channels[g][0, :, i] for g, i in log.picks], axis=1)
         if sim.shape != log.data.shape:  # the grid and the solver's sample times disagree

@@ -8,8 +8,8 @@ vector field per stage), outputs are taken at step ends (every `save_every` step
 the dense output, at given times, and the sweep metrics can be accumulated on the fly instead
 of saving a time history.
 
-Methods (`method=`), both stepped by `_rk.rk_step` (one implementation, the coefficients
-and dense output from diffrax's solver objects):
+Methods (`method=`), both stepped by `_rk.rk_step` (diffrax's own `solver.step`, the step
+`simulate_batch` takes; the dense output from diffrax's interpolants):
 
 - ``"tsit5"``: diffrax's `Tsit5` (6 new evaluations per step, FSAL): within 1e-6 m over
   10 s at 5.5 ms on the reference facility (`STEP_TABLE`), a step set by stability (the
@@ -23,14 +23,16 @@ extra vector field): with dense output always, with `error=True` on the plain pa
 
 Failures: a member whose state turns non-finite or leaves the stroke [l_0, l_0 + l_pm] is
 frozen at its last good step end (status 2 or 3, `t_end` that step's time, to within dt); the
-others go on.  Everything is differentiable (`jax.grad` through the scan with each step
-rematerialised; `jax.jacfwd`).
+others go on.  Everything is differentiable: `jax.grad` through the scan with each step
+rematerialised (the default `adjoint=DEFAULT_ADJOINT`), `jax.jacfwd`
+with `adjoint=diffrax.ForwardMode()`, both with `diffrax.DirectAdjoint()` (`_rk.for_adjoint`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -45,7 +47,7 @@ from ._channels import CHANNELS as CHANNELS
 from ._channels import leg_lengths, output_channels, stroke_bounds, stroke_margins
 from ._dense import Points, points
 from ._metrics import Metric, MetricSet
-from ._rk import SOLVERS, rk_step
+from ._rk import DEFAULT_ADJOINT, SOLVERS, for_adjoint, rk_step
 from ._status import Status
 from ._step_table import STEP_TABLE as STEP_TABLE
 from ._step_table import step_for_accuracy as step_for_accuracy
@@ -167,6 +169,7 @@ def fixed_step_batch(
     metric_times=None,
     save_times=None,
     param_axes=None,
+    adjoint: diffrax.AbstractAdjoint = DEFAULT_ADJOINT,
 ) -> FixedStepResult:
     """Integrate B facilities from `t0` to `t1` with n = ceil((t1 - t0) / dt) equal steps.
 
@@ -198,6 +201,10 @@ def fixed_step_batch(
       whether the step serves each member (the sweep's `--accuracy` check).
     - `checkpoint_steps`: rematerialise each step under reverse-mode differentiation (only
       the (B, 90) state per step is stored).
+    - `adjoint`: which automatic differentiation the steps support, as in
+      `diffrax.diffeqsolve`: `diffrax.RecursiveCheckpointAdjoint()` (default) reverse mode
+      (`jax.grad`), `diffrax.ForwardMode()` forward mode (`jax.jvp`, `jax.jacfwd`),
+      `diffrax.DirectAdjoint()` both (`_rk.for_adjoint`; the forward results are the same).
     - `param_axes`: which leaves of `params` carry the batch axis: a pytree like `params`
       of 0 (batched, leading axis B) and None (one value shared by every member, no batch
       axis), e.g. `varied_axes(params, keys)`; at least one leaf batched (or `y0` given).
@@ -220,7 +227,7 @@ def fixed_step_batch(
                                      n=n, y0=y0, batched_command=batched_command,
                                      channels=channels, mset=mset, settle=settle,
                                      checkpoint_steps=checkpoint_steps,
-                                     param_axes=param_axes)  # fmt: skip
+                                     param_axes=param_axes, adjoint=adjoint)  # fmt: skip
     if metric_times is not None or save_times is not None:
         if save_times is not None and save_every is not None:
             raise ValueError("save_times replaces save_every: pass save_every=None")
@@ -237,7 +244,8 @@ def fixed_step_batch(
 
 
 def _setup(params, command, *, method, t0, h, n, y0, batched_command, channels, mset, settle,
-           checkpoint_steps, param_axes=None):  # fmt: skip
+           checkpoint_steps, param_axes=None,
+           adjoint=DEFAULT_ADJOINT):  # fmt: skip
     """The batched vector field, outputs and start of `fixed_step_batch` (n steps of h from
     t0; h may be a traced value): the keywords of `_dense_solve` / `_plain_solve`, and
     `legs_from_state`."""
@@ -247,7 +255,7 @@ def _setup(params, command, *, method, t0, h, n, y0, batched_command, channels, 
         y0 = jax.vmap(initial_state, in_axes=(pax, cax, None))(params, command, t0)
     B = y0.p1.shape[0]
     scale = State.typical_scale().to_flat()
-    solver = SOLVERS[method]
+    solver = for_adjoint(SOLVERS[method], adjoint)
 
     def member_f(t, yh, p, c):
         return vector_field(t, State.from_flat(yh * scale), (p, c)).to_flat() / scale

@@ -22,6 +22,7 @@ from ..model._params import Params
 from ..model._state import State
 from ._dense import Points
 from ._fixed_batch import METHODS, FixedStepResult, _dense_solve, _setup
+from ._rk import DEFAULT_ADJOINT
 
 __all__ = ["fixed_step_padded"]
 
@@ -30,7 +31,8 @@ def fixed_step_padded(params: Params, command: AbstractCommand, h, live_steps,
                       layout: Points, *, method: str = "tsit5", t0: float = 0.0,
                       y0: State | None = None, batched_command: bool = False,
                       channels: tuple[str, ...] = ("pose",),
-                      checkpoint_steps: bool = True) -> FixedStepResult:  # fmt: skip
+                      checkpoint_steps: bool = True,
+                      adjoint=DEFAULT_ADJOINT) -> FixedStepResult:  # fmt: skip
     """`live_steps` steps of `h` (both may be traced) from `t0` of B facilities, `channels`
     saved from the dense output at the times of `layout` (`_dense.padded_points(times, t0,
     h, live_steps, rows, size)`; its rows are the scan's length).  The other arguments and
@@ -40,6 +42,7 @@ def fixed_step_padded(params: Params, command: AbstractCommand, h, live_steps,
     n = int(layout.theta.shape[0])
     common, _ = _setup(params, command, method=method, t0=float(t0), h=h, n=n, y0=y0,
                        batched_command=batched_command, channels=channels, mset=None,
-                       settle=0.0, checkpoint_steps=checkpoint_steps)  # fmt: skip
+                       settle=0.0, checkpoint_steps=checkpoint_steps,
+                       adjoint=adjoint)  # fmt: skip
     return _dense_solve(**common, channels=tuple(channels), metric_times=None,
                         save_times=layout, live_steps=live_steps)

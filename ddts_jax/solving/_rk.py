@@ -1,5 +1,5 @@
-"""One explicit Runge-Kutta step for the fixed-step loops (`fixed_step_batch`, plain and
-dense output), with every coefficient taken from diffrax's public solver objects.
+"""The explicit Runge-Kutta step of the fixed-step loops (`fixed_step_batch`, plain and dense
+output): diffrax's own, the one `simulate_batch` takes, and the methods by name.
 
 - ``"tsit5"``: `diffrax.Tsit5` (its `tableau`: c, a_lower, b_sol, b_error; its
   `interpolation_cls` for the dense output).  Six new vector fields per step: the seventh
@@ -12,13 +12,23 @@ dense output), with every coefficient taken from diffrax's public solver objects
   estimate is h (k4 - f(t1, y1)) / 6, O(h^4).  Dense output: diffrax's cubic Hermite
   interpolant from the first and last stage (`ThirdOrderHermitePolynomialInterpolation`).
 
-`rk_step` keeps the stage derivatives in a buffer contracted with the tableau's rows.
-benchmarks/stepper_ab.py measured it against diffrax's own `Tsit5().step` in the scan and
-against running stage sums into a shift register of pending stage inputs (no dynamic index,
-no tensordot): by CPU time per member-step the buffer and diffrax's step were alike and the
-running sums slower (benchmarks/stepper_ab.json, stepper_ab_quiet.json).  diffrax's step is
-not used because its stage loop (equinox's checkpointed while loop, a custom_vjp) has no
-forward mode: `jax.jacfwd` through it fails, and the sweep's `--gradients` needs it.
+`rk_step` is diffrax's own `solver.step` (the step `diffrax.diffeqsolve` takes in the
+shared-step path, `simulate_batch`), called with the FSAL stage carried by the loop: one
+stepping implementation for every path (issue 22).  Its stage loop is one of equinox's while
+loops, whose kind sets which automatic differentiation works through it (the solver's
+`scan_kind`, chosen from a diffrax adjoint by `for_adjoint`, as `diffrax.diffeqsolve` does):
+
+- `diffrax.RecursiveCheckpointAdjoint()` (default): diffrax's default ``"checkpointed"``
+  loop, reverse mode (`jax.grad`) only;
+- `diffrax.ForwardMode()`: ``"lax"``, forward mode (`jax.jvp`, `jax.jacfwd`) only;
+- `diffrax.DirectAdjoint()`: ``"bounded"``, both, at some cost.
+
+The project's own stage buffer (an (S, ...) array contracted with the tableau's rows in a
+`lax.fori_loop`, the step before this one) was no faster: CPU time per member-step within a
+few per cent of diffrax's step either way (benchmarks/stepper_ab_kinds.json).  And its
+primal values change in the last bits under `jax.vjp` / `jax.linearize` (diffrax's stay
+bit-identical), which breaks diffrax's checkpointed recomputation at tight tolerances:
+experiments/exp7_shared_step_rk.py.
 """
 
 from __future__ import annotations
@@ -26,11 +36,13 @@ from __future__ import annotations
 from typing import ClassVar, NamedTuple
 
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["RK4", "RK4_TABLEAU", "SOLVERS", "Step", "dense_weights", "rk_step", "stage_table"]
+__all__ = ["DEFAULT_ADJOINT", "RK4", "RK4_TABLEAU", "SOLVERS", "Step", "dense_weights",
+           "for_adjoint", "rk_step", "stage_table"]
 
 #: classical RK4 (Kutta 1901) with the FSAL stage and the embedded third-order pair (module
 #: docs); diffrax has no classical RK4 to take it from
@@ -103,40 +115,46 @@ def dense_weights(solver: diffrax.AbstractERK, theta) -> jax.Array:
     return jax.vmap(interp.evaluate)(jnp.atleast_1d(jnp.asarray(theta, jnp.float64)))
 
 
+#: `fixed_step_batch`'s default adjoint (diffrax's default): reverse mode
+DEFAULT_ADJOINT = diffrax.RecursiveCheckpointAdjoint()
+
+
+def for_adjoint(solver: diffrax.AbstractERK, adjoint) -> diffrax.AbstractERK:
+    """`solver` with the stage loop that `adjoint` needs (module docs): what
+    `diffrax.diffeqsolve` does with its `adjoint` argument for Runge-Kutta solvers."""
+    kinds = {diffrax.RecursiveCheckpointAdjoint: None, diffrax.ForwardMode: "lax",
+             diffrax.DirectAdjoint: "bounded"}  # fmt: skip
+    if type(adjoint) not in kinds:
+        raise ValueError("adjoint must be diffrax.RecursiveCheckpointAdjoint() (reverse mode), "
+                         "diffrax.ForwardMode() (forward mode) or diffrax.DirectAdjoint() "
+                         f"(both), got {adjoint!r}")  # fmt: skip
+    return eqx.tree_at(lambda s: s.scan_kind, solver, kinds[type(adjoint)],
+                       is_leaf=lambda x: x is None)  # fmt: skip
+
+
 class Step(NamedTuple):
     """One step's results: `y1` the solution at t + h, `y_error` the embedded local error
     estimate (diffrax's `y_error`), `f1` the vector field at (t + h, y1) (the next step's
-    first stage), `y_theta` (m, ...) the dense output at the fractions asked for (or None),
-    `ks` the (S, ...) stage derivatives (with `stages=True`, else None)."""
+    first stage), `y_theta` (m, ...) the dense output at the fractions asked for (or None)."""
 
     y1: jax.Array
     y_error: jax.Array
     f1: jax.Array
     y_theta: jax.Array | None
-    ks: jax.Array | None = None
 
 
-def rk_step(solver: diffrax.AbstractERK, f, t, h: float, y0: jax.Array, f0: jax.Array,
-            theta=None, stages: bool = False) -> Step:  # fmt: skip
-    """One step of `solver`'s tableau from (t, y0), with f0 = f(t, y0) given (FSAL): the
-    stage derivatives in an (S, ...) buffer, each stage input a tableau row contracted with
-    it (one vector field in the stage loop); the solution is the last stage's input (the
-    tableau's `ssal`), the error estimate `b_error` contracted with the stages, the dense
-    output (`dense_weights`, diffrax's interpolant) at `theta`: (m,) fractions of the step in
-    [0, 1], or None; `stages`: also return the stage derivatives (`Step.ks`; used by
-    experiments/exp7_shared_step_rk.py).  `f(t, y)` maps an array to an array of its shape."""
-    tab = stage_table(solver)
-    A_, c_, e_ = jnp.asarray(tab.a), jnp.asarray(tab.c), jnp.asarray(tab.e)
-
-    def stage(i, carry):
-        ks, _ = carry
-        z = y0 + h * jnp.tensordot(A_[i], ks, axes=1)
-        return ks.at[i].set(f(t + c_[i] * h, z)), z
-
-    ks0 = jnp.zeros((tab.S,) + y0.shape, y0.dtype).at[0].set(f0)
-    ks, y1 = jax.lax.fori_loop(1, tab.S, stage, (ks0, y0))
+def rk_step(solver: diffrax.AbstractERK, f, t, h, y0: jax.Array, f0: jax.Array,
+            theta=None) -> Step:  # fmt: skip
+    """One step of `solver` (diffrax's `solver.step`, its stage loop as `for_adjoint` set it)
+    from (t, y0) to t + h, with f0 = f(t, y0) given (the FSAL solver state, so each step
+    evaluates the tableau's new stages only), and the dense output (`dense_weights`,
+    diffrax's interpolant) at `theta`: (m,) fractions of the step in [0, 1], or None.
+    `f(t, y)` maps an array to an array of its shape."""
+    term = diffrax.ODETerm(lambda tt, y, args: f(tt, y))
+    y1, y_error, dense, (_, f1), _ = solver.step(term, t, t + h, y0, None,
+                                                 (jnp.asarray(False), f0), made_jump=False)
     y_theta = None
-    if theta is not None:
+    if theta is not None:  # dense["k"]: the (S, ...) stage increments h k_i
         w = dense_weights(solver, theta)
-        y_theta = y0[None] + h * jnp.einsum("mi,i...->m...", w, ks)
-    return Step(y1, h * jnp.tensordot(e_, ks, axes=1), ks[-1], y_theta, ks if stages else None)
+        y_theta = y0[None] + jnp.einsum("mi,i...->m...", w, dense["k"])
+    return Step(y1, y_error, f1, y_theta)

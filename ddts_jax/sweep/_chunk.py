@@ -184,12 +184,14 @@ def _fixed_step_body(spec: SweepSpec, with_values):
         y0, found = jax.vmap(equilibrium, in_axes=(axes, None, None))(ps, command, 0.0)
         y0 = jax.tree.map(lambda x: jnp.where(found.reshape((-1,) + (1,) * (x.ndim - 1)), x,
                                               jnp.nan), y0)  # fmt: skip
+        # evaluated, or differentiated by jax.jacfwd: forward mode (`adjoint`)
         r = fixed_step_batch(ps, command, float(spec.t1), spec.fixed_step, method=FIXED_METHOD,
                              y0=y0, save_every=None, metrics=streaming,
                              settle=float(spec.settle),
                              metric_times=ts, save_times=hist,
                              channels=spec.history_channels if stride else ("l_p",),
-                             param_axes=axes)  # fmt: skip
+                             param_axes=axes,
+                             adjoint=diffrax.ForwardMode())  # fmt: skip
         status = jnp.where(found, r.status, Status.INVALID_PARAMS).astype(jnp.int32)
         return r, status
 
