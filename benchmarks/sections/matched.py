@@ -4,8 +4,11 @@ methods are described there).  `run.py` runs the throughput section only."""
 
 from __future__ import annotations
 
+import datetime
 import os
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 
@@ -202,8 +205,21 @@ def sec_xla(res, rounds):
     out = res.setdefault("xla_flags", {"method": "lean_rk4_dt3.6ms", "B": B_PROC,
                                        "pinned_core": 0, "rounds": rounds})  # fmt: skip
     out["load_at_start"] = load()
-    ws = {}
+    out["date"] = datetime.datetime.now(datetime.UTC).isoformat()
+    out["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True,
+                                   text=True).stdout.strip()  # fmt: skip
+    ws, refused = {}, {}
     for name, flags in XLA_SETS.items():
+        # XLA parses the whole of XLA_FLAGS and aborts on a flag it does not know (a stray
+        # token without "--" ended the parsing before issue 21, hiding every later flag)
+        probe = subprocess.run([sys.executable, "-c", "import jax; jax.numpy.zeros(1)"],
+                               env={**os.environ, "XLA_FLAGS": flags}, capture_output=True,
+                               text=True)  # fmt: skip
+        if probe.returncode:
+            lines = [x for x in probe.stderr.splitlines() if "XLA_FLAGS" in x]
+            refused[name] = {"flags": flags, "refused_by_xla": (lines or [probe.stderr])[-1]}
+            log(f"xla {name}: refused by XLA: {refused[name]['refused_by_xla']}")
+            continue
         ws[name] = Worker(w_tp, {"B": B_PROC, "lo": 0, "hi": B_PROC, "core": 0,
                                 "methods": method}, label=f"xla-{name}",
                       env={"XLA_FLAGS": flags})  # fmt: skip
@@ -224,7 +240,10 @@ def sec_xla(res, rounds):
                        "sim_s_per_s": B_PROC * T_TP / statistics.median(walls[k]),
                        "speedup_vs_base": base / statistics.median(walls[k]),
                        "compile": kids[k]["tp"]["info"]} for k in ws}  # fmt: skip
+    out["rows"].update(refused)
     for k, row in out["rows"].items():
+        if k in refused:
+            continue
         row["xla_flags_seen"] = kids[k]["tp"]["xla_flags"]
         log(f"xla {k}: {row['sim_s_per_s']:.0f} sim-s/s ({row['speedup_vs_base']:.3f}x), "
             f"small_call {row['compile']['lean_rk4_dt3.6ms'].get('small_call_in_compiled_text')}")
