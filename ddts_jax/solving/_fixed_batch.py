@@ -24,7 +24,7 @@ extra vector field): with dense output always, with `error=True` on the plain pa
 Failures: a member whose state turns non-finite or leaves the stroke [l_0, l_0 + l_pm] is
 frozen at its last good step end (status 2 or 3, `t_end` that step's time, to within dt); the
 others go on.  Everything is differentiable: `jax.grad` through the scan with each step
-rematerialised (the default `adjoint=DEFAULT_ADJOINT`), `jax.jacfwd`
+rematerialised (the default adjoint, `diffrax.RecursiveCheckpointAdjoint()`), `jax.jacfwd`
 with `adjoint=diffrax.ForwardMode()`, both with `diffrax.DirectAdjoint()` (`_rk.for_adjoint`).
 """
 
