@@ -3,7 +3,7 @@ compilation cache) and warm (the cache filled by the cold run), each in a fresh 
 beside the floor every JAX program pays (`import jax; jax.numpy.zeros(1)`) measured in the
 same run.  Targets are ratios to that floor (issue "Time to first result").
 
-    python benchmarks/latency.py [--repeats 3] [--readme] [--only small-changes]
+    python benchmarks/latency.py [--repeats 3] [--readme] [--only small-changes|sweep]
     python benchmarks/latency.py --only freqresp [--before main]
 
 Writes `benchmarks/latency.json`; `--readme` also puts the table into README.md between
@@ -15,6 +15,12 @@ empty: `ddts simulate --t1 0.1` (cold), the same again, then another end time, a
 output rate and a facility file with only `beta_e` changed, each the first run after its
 change.  Target: <= 3x the floor, as a warm repeat.  `--only small-changes` measures the
 floor and this section only, and keeps the other sections of the JSON as they were.
+
+Section `sweep` (issue 20): `ddts sweep --workers 2` of 4096 samples x 2 s, the adaptive
+default and `--accuracy 1e-6`, each at its default chunk, warm and cold (empty cache),
+against its engine (the same chunks in two pinned processes after compile):
+`benchmarks/sweep_bench.py`'s `sweep_vs_engine`; targets >= 0.8 warm and >= 0.4 cold.
+`--only sweep` runs this section alone (about 8 minutes), `--skip-sweep` leaves it out.
 
 `--only freqresp` measures the floor and the row `ddts freqresp ... --method both` (cold and
 warm), replaces that row of the JSON (the row then carries its own `floor_s`) and keeps the
@@ -52,21 +58,29 @@ FREQRESP_BOTH = "ddts freqresp --axis x_I --amplitude 0.001 --method both"
 FREQRESP_BOTH_ARGV = ["freqresp", "--axis", "x_I", "--amplitude", "0.001", "--method", "both",
                       "--out", "bode.csv", "--plot", "bode.png"]  # fmt: skip
 
-#: (name, argv after `ddts`, target ratio to the floor when warm or None, cold target)
+#: (name, argv after `ddts`, target ratio to the floor when warm or None, cold target or
+#: None): issue 20's targets (`ddts workspace` has none there; it keeps the earlier 4x)
 VERBS = [
     ("ddts --help", ["--help"], 0.5, None),
-    ("ddts simulate --t1 0.1 --out a.csv", ["simulate", "--t1", "0.1", "--out", "a.csv"], 3.0,
-     "half of 0.1"),
+    ("ddts simulate --t1 0.1 --out a.csv", ["simulate", "--t1", "0.1", "--out", "a.csv"], 2.5,
+     5.0),
     ("ddts simulate --out ddts_out.csv --plot ddts_out.png (10 s)",
-     ["simulate", "--out", "ddts_out.csv", "--plot", "ddts_out.png"], 4.0, None),
+     ["simulate", "--out", "ddts_out.csv", "--plot", "ddts_out.png"], 3.0, None),
     ("ddts modes --out modes.csv --plot modes.png",
-     ["modes", "--out", "modes.csv", "--plot", "modes.png"], 4.0, None),
+     ["modes", "--out", "modes.csv", "--plot", "modes.png"], 3.0, None),
     ("ddts freqresp --axis x_I --amplitude 0.001 --method linear",
      ["freqresp", "--axis", "x_I", "--amplitude", "0.001", "--method", "linear",
-      "--out", "bode.csv", "--plot", "bode.png"], 4.0, None),
+      "--out", "bode.csv", "--plot", "bode.png"], 3.0, None),
     (FREQRESP_BOTH, FREQRESP_BOTH_ARGV, 8.0, None),
     ("ddts workspace --plot workspace.png", ["workspace", "--plot", "workspace.png"], 4.0, None),
 ]  # fmt: skip
+#: identification (six keys, 10 s log) against one 10 s simulate after compile: warm, cold
+IDENTIFY_TARGETS = (100.0, 150.0)
+#: section `sweep`: `ddts sweep --workers 2` of n x t1 s against its engine (the same work in
+#: two pinned processes after compile; `benchmarks/sweep_bench.py`, `sweep_vs_engine`):
+#: at least these fractions of the engine's throughput, warm and cold (empty cache)
+SWEEP_N, SWEEP_T1, SWEEP_ACCURACY = 4096, 2.0, 1e-6
+SWEEP_TARGETS = (0.8, 0.4)
 
 
 #: (name, argv after `ddts`) of section `small_changes`, in order, on one cache folder
@@ -159,7 +173,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3, help="warm repeats (median; default 3)")
     ap.add_argument("--readme", action="store_true", help="update README.md's table")
     ap.add_argument("--skip-identify", action="store_true", help="leave the identification out")
-    ap.add_argument("--only", choices=["small-changes", "freqresp"], default=None,
+    ap.add_argument("--skip-sweep", action="store_true", help="leave section `sweep` out")
+    ap.add_argument("--only", choices=["small-changes", "freqresp", "sweep"], default=None,
                     help="measure the floor and this section only; keep the JSON's others")
     ap.add_argument("--before", metavar="REF", default=None,
                     help="with --only freqresp: also measure git commit REF's code")
@@ -189,13 +204,23 @@ def main() -> None:
         row = {"name": name, "argv": argv, "cold_s": cold_s, "warm_s": statistics.median(warm),
                "warm_all_s": warm, "cold_x_floor": cold_s / floor,
                "warm_x_floor": statistics.median(warm) / floor,
-               "target_warm_x_floor": target_warm, "target_cold": target_cold}  # fmt: skip
+               "target_warm_x_floor": target_warm,
+               "target_cold_x_floor": target_cold}  # fmt: skip
         rows.append(row)
         print(f"{name:<62} cold {cold_s:7.2f} s  warm {row['warm_s']:7.2f} s  "
               f"({row['warm_x_floor']:.2f}x floor)", flush=True)  # fmt: skip
         return row
 
     print(f"floor (import jax + one op): {floor:.2f} s (load {load0:.2f})", flush=True)
+    if args.only == "sweep":
+        result = json.loads(OUT.read_text())
+        result["sweep"] = section_sweep()
+        OUT.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"wrote section sweep of {OUT}")
+        if args.readme:
+            update_readme(result)
+        shutil.rmtree(work, ignore_errors=True)
+        return
     if args.only == "small-changes":
         result = json.loads(OUT.read_text())
         result["small_changes"] = section_small_changes(work, env, floor, floors, load0)
@@ -256,6 +281,7 @@ def main() -> None:
         identify = measure("ddts identify, six keys, 10 s 1 kHz log", DDTS + argv)
         identify["x_one_10s_simulate_warm"] = identify["warm_s"] / one
         identify["x_one_10s_simulate_cold"] = identify["cold_s"] / one
+        identify["target_x_one_10s_simulate"] = IDENTIFY_TARGETS
 
     import jax
 
@@ -274,6 +300,8 @@ def main() -> None:
         "rows": rows,
         "small_changes": section_small_changes(work, env, floor, floors, load0),
     }
+    if not args.skip_sweep:
+        result["sweep"] = section_sweep()
     OUT.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {OUT}")
     if args.readme:
@@ -296,6 +324,62 @@ def section_small_changes(work, env, floor, floors, load0) -> dict:
         "floor_all_s": floors,
         "rows": small_changes(work, env, floor),
     }
+
+
+def section_sweep() -> dict:
+    """Section `sweep` (module docs): `sweep_bench.sweep_vs_engine` for the `--accuracy`
+    sweep (its default chunk) and the adaptive default (its default chunk), warm and cold."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import sweep_bench
+
+    from ddts_jax.sweep._spec import DEFAULT_ACCURACY_CHUNK, DEFAULT_CHUNK
+
+    r = sweep_bench.sweep_vs_engine(n=SWEEP_N, t1=SWEEP_T1, workers=2,
+                                    chunk=DEFAULT_ACCURACY_CHUNK, accuracy=SWEEP_ACCURACY,
+                                    cold=True, adaptive=True, adaptive_n=SWEEP_N,
+                                    adaptive_chunk=DEFAULT_CHUNK, adaptive_cold=True,
+                                    rounds=2)  # fmt: skip
+    a = r["adaptive"]
+    rows = [
+        {"name": f"ddts sweep --workers 2 --accuracy {SWEEP_ACCURACY:g}", "chunk": r["chunk"],
+         "engine_sim_s_per_s": r["engine"]["sim_s_per_s"],
+         "warm_sim_s_per_s": r["sweep_warm"]["sim_s_per_s"],
+         "cold_sim_s_per_s": r["sweep_cold"]["sim_s_per_s"],
+         "warm_x_engine": r["sweep_warm"]["x_engine"],
+         "cold_x_engine": r["sweep_cold"]["x_engine"]},
+        {"name": "ddts sweep --workers 2 (adaptive default)", "chunk": a["chunk"],
+         "engine_sim_s_per_s": a["engine"]["sim_s_per_s"],
+         "warm_sim_s_per_s": a["sweep_warm"]["sim_s_per_s"],
+         "cold_sim_s_per_s": a["sweep_cold"]["sim_s_per_s"],
+         "warm_x_engine": a["sweep_warm"]["x_engine"],
+         "cold_x_engine": a["sweep_cold"]["x_engine"]},
+    ]  # fmt: skip
+    for row in rows:
+        row["target_warm_x_engine"], row["target_cold_x_engine"] = SWEEP_TARGETS
+    print("\n".join(f"{x['name']:<52} warm {x['warm_x_engine']:.2f}x, cold "
+                    f"{x['cold_x_engine']:.2f}x the engine" for x in rows), flush=True)
+    return {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "n": SWEEP_N, "t1": SWEEP_T1, "workers": 2, "rows": rows, "detail": r}
+
+
+def sweep_table(section) -> str:
+    lines = [
+        f"Sweeps, measured {section['date']} (load {section['detail']['loadavg_before'][0]:.2f} "
+        f"at start; section `sweep`): n = {section['n']} samples of {section['t1']:g} s, "
+        "two workers, start-up and compile included (`run_sweep` in a fresh process set up "
+        "as `ddts sweep` is, `benchmarks/sweep_bench.py`), against the engine: the same "
+        "chunks in two pinned processes, timed after compile.",
+        "",
+        "| sweep | chunk | engine sim-s/s | warm sim-s/s | cold sim-s/s | warm / engine | "
+        "cold / engine | target |",
+        "|---|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for r in section["rows"]:
+        lines.append(f"| `{r['name']}` | {r['chunk']} | {r['engine_sim_s_per_s']:.0f} | "
+                     f"{r['warm_sim_s_per_s']:.0f} | {r['cold_sim_s_per_s']:.0f} | "
+                     f"{r['warm_x_engine']:.2f} | {r['cold_x_engine']:.2f} | warm >= "
+                     f"{r['target_warm_x_engine']:g}, cold >= {r['target_cold_x_engine']:g} |")
+    return "\n".join(lines)
 
 
 def small_changes_table(section, before=None) -> str:
@@ -342,17 +426,23 @@ def table(result) -> str:
         target = []
         if r["target_warm_x_floor"] is not None:
             target.append(f"warm <= {r['target_warm_x_floor']:g}x floor")
+        if r.get("target_cold_x_floor") is not None:
+            target.append(f"cold <= {r['target_cold_x_floor']:g}x floor "
+                          f"({r['cold_x_floor']:.2f}x)")  # fmt: skip
         if "x_one_10s_simulate_warm" in r:
+            tw, tc = r.get("target_x_one_10s_simulate", (100, 200))
             target.append(f"warm {r['x_one_10s_simulate_warm']:.0f}x, cold "
                           f"{r['x_one_10s_simulate_cold']:.0f}x one 10 s simulate "
                           f"({result['one_10s_simulate_after_compile_s'] * 1e3:.0f} ms); "
-                          "targets 100x / 200x")  # fmt: skip
+                          f"targets {tw:g}x / {tc:g}x")  # fmt: skip
         cold = "-" if r["cold_s"] != r["cold_s"] else f"{r['cold_s']:.2f}"
         lines.append(f"| `{r['name']}` | {cold} | {r['warm_s']:.2f} | "
                      f"{r['warm_x_floor']:.2f} | {'; '.join(target)} |")  # fmt: skip
     if "small_changes" in result:
         lines += ["", small_changes_table(result["small_changes"],
                                           result.get("small_changes_before"))]
+    if "sweep" in result:
+        lines += ["", sweep_table(result["sweep"])]
     return "\n".join(lines)
 
 

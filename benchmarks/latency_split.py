@@ -4,7 +4,8 @@ Python), each in a fresh process set up as the `ddts` command sets itself up, wi
 monitoring events: cold (empty cache: the programs are traced, exported to disk,
 `ddts_jax/runtime/_export.py`, and compiled), warm (the same command again: the exported
 programs are read, not traced), and warm after a small change (simulate `--t1 CHANGED`,
-freqresp `--fmin 0.4`: the same programs, `analysis/_dwell.py`; modes has none).  The floor
+freqresp `--fmin 0.4`: the same programs, `analysis/_dwell.py`; modes and `linear`, which
+is `ddts freqresp --method linear`, have none).  The floor
 (`python -c "import jax; jax.numpy.zeros(1).block_until_ready()"`, the fastest of 3) is timed
 in the same run, and so are the imports the warm path pays (`python -X importtime`,
 cumulative per top-level package).
@@ -16,7 +17,7 @@ run traces only the wrapper that calls the exported program, under the program's
 milliseconds of `trace_s`).
 
     python benchmarks/latency_split.py [--t1 0.1] [--changed 0.2] [--repeats 2]
-        [--verbs simulate,freqresp,modes] [--out FILE]
+        [--verbs simulate,freqresp,modes,linear] [--source DIR] [--out FILE]
 
 Writes benchmarks/latency_split.json (default) and prints one line per run.
 """
@@ -117,6 +118,9 @@ def main() -> None:
     ap.add_argument("--t1", type=float, default=0.1)
     ap.add_argument("--changed", type=float, default=0.2)
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--source", type=Path, default=ROOT,
+                    help="the folder whose ddts_jax is measured (default: this checkout; "
+                         "e.g. `git archive REF ddts_jax` unpacked, for a before/after)")
     ap.add_argument("--verbs", default="simulate,freqresp,modes",
                     help="which commands (comma-separated; default all three)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "latency_split.json")
@@ -125,16 +129,17 @@ def main() -> None:
     fr = ["freqresp", "--axis", "x_I", "--amplitude", "1e-3", "--method", "both"]
     verbs = {"simulate": (argv, ["simulate", "--t1", f"{a.changed:g}", "--out", "b.csv"]),
              "freqresp": (fr + ["--out", "fa.csv"], fr + ["--fmin", "0.4", "--out", "fb.csv"]),
-             "modes": (["modes"], None)}  # fmt: skip
+             "modes": (["modes"], None),
+             "linear": (fr[:-1] + ["linear", "--out", "la.csv"], None)}  # fmt: skip
     chosen = a.verbs.split(",")
     bad = [v for v in chosen if v not in verbs]
     if bad:
         ap.error(f"--verbs: unknown {bad}; use some of {', '.join(verbs)}")
-    res = {"argv": ["ddts", *argv], "loadavg_before": os.getloadavg(),
+    res = {"argv": ["ddts", *argv], "source": str(a.source), "loadavg_before": os.getloadavg(),
            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "runs": []}  # fmt: skip
     with tempfile.TemporaryDirectory() as work:
         env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "EQX_ON_ERROR")}
-        env.update(DDTS_CACHE_DIR=str(Path(work) / "cache"), PYTHONPATH=str(ROOT))
+        env.update(DDTS_CACHE_DIR=str(Path(work) / "cache"), PYTHONPATH=str(a.source))
         floors = []
         for _ in range(3):
             t = time.perf_counter()

@@ -247,7 +247,8 @@ def _sweep(n, t1, workers, chunk, accuracy, seed, cache_dir=None):
 
 
 def sweep_vs_engine(n=4096, t1=2.0, workers=2, chunk=128, accuracy=1e-6, *, cold=True,
-                    adaptive=False, adaptive_n=512, rounds=3, sweep_repeats=2) -> dict:
+                    adaptive=False, adaptive_n=512, adaptive_chunk=None, adaptive_cold=False,
+                    rounds=3, sweep_repeats=2) -> dict:
     """The fixed-step sweep's throughput against its engine's, in one run (module docs).
 
     (a) `fixed_step_batch` (metrics at the sweep's `rate` times, as the sweep's chunks
@@ -262,7 +263,8 @@ def sweep_vs_engine(n=4096, t1=2.0, workers=2, chunk=128, accuracy=1e-6, *, cold
     when one core is busier than the other: the sweep's workers share the chunks out as they
     finish, the engine's fixed split waits for the slowest).  (c) with
     `adaptive`, the adaptive sweep (no accuracy) against its chunk function (vmap of
-    `simulate`) on `adaptive_n` samples.  Each measurement runs in fresh processes; this
+    `simulate`) on `adaptive_n` samples, in chunks of `adaptive_chunk` (default `chunk`),
+    warm, and cold too with `adaptive_cold`.  Each measurement runs in fresh processes; this
     one never imports JAX.
     """
     import importlib.metadata
@@ -292,13 +294,20 @@ def sweep_vs_engine(n=4096, t1=2.0, workers=2, chunk=128, accuracy=1e-6, *, cold
     # the figure benchmarks/run.py tables against its target of 0.8: warm cache
     res["ratio_to_engine"] = res["sweep_warm"]["x_engine"]
     if adaptive:
-        eng = _engine(adaptive_n, t1, workers, chunk, None, "adaptive", 1)
-        _sweep(chunk, t1, workers, chunk, None, seed=99)
-        sw = _sweep(adaptive_n, t1, workers, chunk, None, seed=0)
+        ac = chunk if adaptive_chunk is None else adaptive_chunk
+        eng = _engine(adaptive_n, t1, workers, ac, None, "adaptive", 1)
+        _sweep(ac, t1, workers, ac, None, seed=99)
+        sw = _sweep(adaptive_n, t1, workers, ac, None, seed=0)
         sw["x_engine"] = sw["sim_s_per_s"] / eng["sim_s_per_s"]
-        res["adaptive"] = {"n": adaptive_n, "engine": eng, "sweep_warm": sw,
+        res["adaptive"] = {"n": adaptive_n, "chunk": ac, "engine": eng, "sweep_warm": sw,
                            "x_fixed_sweep": res["sweep_warm"]["sim_s_per_s"]
                            / sw["sim_s_per_s"]}  # fmt: skip
+        if adaptive_cold:
+            with tempfile.TemporaryDirectory() as d:
+                sc = _sweep(adaptive_n, t1, workers, ac, None, seed=0, cache_dir=d)
+            sc["x_engine"] = sc["sim_s_per_s"] / eng["sim_s_per_s"]
+            sc["loadavg_after"] = os.getloadavg()
+            res["adaptive"]["sweep_cold"] = sc
     else:
         res["adaptive"] = "skipped (run with --vs-adaptive: the adaptive engine and sweep " \
                           "take several minutes more)"  # fmt: skip

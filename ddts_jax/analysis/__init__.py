@@ -28,6 +28,7 @@ from ._linearize import LinearModel as LinearModel
 from ._linearize import frozen_states as frozen_states
 from ._linearize import linearize as linearize
 from ._linearize import state_names as state_names
+from ._linearize import commanded_stroke_violation as commanded_stroke_violation
 from ._linearize import stroke_violation as stroke_violation
 from ._linearize import without_friction_band as without_friction_band
 from ._margins import MARGIN_COLUMNS as MARGIN_COLUMNS

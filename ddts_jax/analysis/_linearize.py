@@ -24,12 +24,14 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._errors import SimulationError
 from ..model._commands import POSE_NAMES, AbstractCommand, ExternalLoad
-from ..model._equilibrium import initial_state
+from ..model._equilibrium import NO_EQUILIBRIUM
 from ..model._kinematics import actuator_lengths
 from ..model._params import Params, set_value
 from ..model._state import LAYOUT, N_STATES, State
 from ..model._vector_field import vector_field
+from ..runtime import _export
 
 
 class HeldCommand(AbstractCommand):
@@ -165,8 +167,9 @@ def without_friction_band(params: Params) -> Params:
     return set_value(params, "friction.F_f", 0.0)
 
 
-@jax.jit
-def _jacobians(params, pose_c, external, x_eq):
+def _field_jacobians(params, pose_c, external, x_eq):
+    """A, B0, B1, B2 (`jax.jacfwd` of the field in the state and the held command's pose,
+    rate and acceleration) and the field itself at `x_eq`."""
     zero = jnp.zeros(6)
 
     def f(x, pose, rate, acc):
@@ -177,9 +180,52 @@ def _jacobians(params, pose_c, external, x_eq):
     return A, B0, B1, B2, f(x_eq, pose_c, zero, zero)
 
 
-def stroke_violation(params: Params, pose) -> str | None:
-    """None if every leg of `pose` is within [l_0, l_0 + l_pm]; else a one-line reason."""
-    l_p = np.asarray(actuator_lengths(params, jnp.asarray(pose, dtype=jnp.float64)))
+def _operating_point_fn(params, command, t0, x_eq):
+    """Everything `linearize` needs from JAX, as one program: the commanded pose and leg
+    lengths at `t0`, the equilibrium of the command frozen there (or `x_eq`) and whether it
+    was found, the Jacobians, the mass matrix, the pose-rate to body-rate map and the
+    rotation matrix at the equilibrium.  One program rather than a few dozen operations
+    run one by one: each of those is a small program of its own, traced, lowered and
+    looked up in the compilation cache in every process (issue 20)."""
+    from ..model._dynamics import mass_matrix
+    from ..model._equilibrium import equilibrium
+    from ..model._kinematics import actuator_frames, body_rates, rotation_matrix
+
+    pose_c = command.pose(t0)
+    F_ext, M_ext = command.external(t0)
+    external = ExternalLoad(F_ext=F_ext, M_ext=M_ext, omega_F=jnp.zeros_like(t0))
+    frozen = eqx.tree_at(lambda c: c.external, command.frozen(t0), external)
+    if x_eq is None:
+        y_eq, ok = equilibrium(params, frozen, t0)
+    else:
+        y_eq, ok = State.from_flat(x_eq), jnp.asarray(True)
+    x = y_eq.to_flat()
+    A, B0, B1, B2, f0 = _field_jacobians(params, pose_c, external, x)
+    Am = rotation_matrix(y_eq.euler)
+    M = mass_matrix(params, actuator_frames(params, y_eq.r_I, Am))
+    H = jax.jacfwd(lambda ed: body_rates(y_eq.euler, ed))(jnp.zeros(3))
+    return {"pose_c": pose_c, "l_c": actuator_lengths(params, pose_c), "x_eq": x, "ok": ok,
+            "A": A, "B0": B0, "B1": B1, "B2": B2, "f0": f0, "Am": Am, "M": M, "H": H}
+
+
+_operating_point = eqx.filter_jit(_operating_point_fn)
+
+
+@eqx.filter_jit
+def _lengths(params, pose):
+    return actuator_lengths(params, pose)
+
+
+#: the folder (under the compilation cache's) of the analysis programs (also the dwells')
+EXPORT_FOLDER = "ddts_analysis_exports"
+#: the programs above, kept on disk while the compilation cache is on (`runtime._export`):
+#: a later `ddts modes` or `ddts freqresp --method linear` loads them instead of tracing
+_operating_point_program = _export.on_disk(_operating_point, "_operating_point", EXPORT_FOLDER)
+_lengths_program = _export.on_disk(_lengths, "_actuator_lengths", EXPORT_FOLDER)
+
+
+def _stroke_reason(params: Params, l_p) -> str | None:
+    l_p = np.asarray(l_p)
     lo = float(params.actuator.l_0)
     hi = lo + float(params.actuator.l_pm)
     bad = np.flatnonzero((l_p < lo) | (l_p > hi))
@@ -187,6 +233,26 @@ def stroke_violation(params: Params, pose) -> str | None:
         return None
     i = int(bad[0])
     return f"leg {i + 1} length {l_p[i]:.4f} m outside the stroke [{lo:g}, {hi:g}] m"
+
+
+def stroke_violation(params: Params, pose) -> str | None:
+    """None if every leg of `pose` is within [l_0, l_0 + l_pm]; else a one-line reason."""
+    return _stroke_reason(params, _lengths_program(params, jnp.asarray(pose, jnp.float64)))
+
+
+def commanded_stroke_violation(params: Params, command: AbstractCommand, t0=0.0) -> str | None:
+    """`stroke_violation` of `command`'s pose at `t0` (one compiled program, no operations
+    run one by one)."""
+    pose = _commanded_pose_program(command, jnp.asarray(t0, jnp.float64))
+    return stroke_violation(params, pose)
+
+
+@eqx.filter_jit
+def _commanded_pose(command, t0):
+    return command.pose(t0)
+
+
+_commanded_pose_program = _export.on_disk(_commanded_pose, "_commanded_pose", EXPORT_FOLDER)
 
 
 def linearize(
@@ -209,43 +275,35 @@ def linearize(
       of its own: the Jacobian is then that of the field at `x_eq`).
 
     **Returns:** a `LinearModel`.  Raises `ValueError` if the commanded pose is outside the
-    stroke limits.
+    stroke limits, `SimulationError` if no closed-loop equilibrium is found.  The JAX part
+    is one compiled program (`_operating_point`: t0 and every value are its arguments, so
+    another t0 or facility value does not trace it again), exported to disk while the
+    compilation cache is on.
     """
-    from ..model._dynamics import mass_matrix
-    from ..model._kinematics import actuator_frames, body_rates, rotation_matrix
-
     if not friction_band:
         params = without_friction_band(params)
-    pose_c = jnp.asarray(command.pose(t0), dtype=jnp.float64)
-    reason = stroke_violation(params, pose_c)
+    if x_eq is not None:
+        x_eq = jnp.asarray(x_eq, dtype=jnp.float64)
+    t0 = jnp.asarray(t0, dtype=jnp.float64)
+    point = _operating_point_program(params, command, t0, x_eq)
+    out = {k: np.asarray(v) for k, v in point.items()}
+    reason = _stroke_reason(params, out["l_c"])
     if reason is not None:
         raise ValueError(f"commanded pose outside the workspace: {reason}")
-    F_ext, M_ext = command.external(t0)
-    external = ExternalLoad(F_ext=F_ext, M_ext=M_ext, omega_F=jnp.asarray(0.0))
-    frozen = command.frozen(t0)
-    frozen = eqx.tree_at(lambda c: c.external, frozen, external)
-    if x_eq is None:
-        y_eq = initial_state(params, frozen, t0)
-    else:
-        y_eq = State.from_flat(jnp.asarray(x_eq, dtype=jnp.float64))
-    x_eq = y_eq.to_flat()
-    A, B0, B1, B2, f0 = (np.asarray(a) for a in _jacobians(params, pose_c, external, x_eq))
+    if not out["ok"]:
+        raise SimulationError(NO_EQUILIBRIUM, float(t0))
+    A, B0, B1, B2 = out["A"], out["B0"], out["B1"], out["B2"]
     keep = ~frozen_states(params)
     names, groups = state_names(), state_groups()
-
-    Am = rotation_matrix(y_eq.euler)
-    frames = actuator_frames(params, y_eq.r_I, Am)
-    M = np.asarray(mass_matrix(params, frames))
-    H = np.asarray(jax.jacfwd(lambda ed: body_rates(y_eq.euler, ed))(jnp.zeros(3)))
     P = np.zeros((6, 6))
-    P[:3, :3], P[3:, 3:] = np.asarray(Am).T, H
+    P[:3, :3], P[3:, 3:] = out["Am"].T, out["H"]
     C = np.zeros((6, N_STATES))
     C[:, :6] = np.eye(6)
     k = keep
     return LinearModel(
         A=A[np.ix_(k, k)], B0=B0[k], B1=B1[k], B2=B2[k], C=C[:, k],
-        x_eq=np.asarray(x_eq), pose_c=np.asarray(pose_c), keep=keep,
+        x_eq=out["x_eq"], pose_c=out["pose_c"], keep=keep,
         state_names=tuple(n for n, kk in zip(names, k) if kk),
         groups=tuple(g for g, kk in zip(groups, k) if kk),
-        mass_matrix=M, pose_to_u6=P,
+        mass_matrix=out["M"], pose_to_u6=P,
     )  # fmt: skip

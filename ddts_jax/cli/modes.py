@@ -123,10 +123,10 @@ def run(args: argparse.Namespace) -> int:
             raise BadInput("--margins needs the optional package 'control' (python-control): "
                            "pip install 'ddts-jax[control]'") from None
     check_params_command(args)
-    from ..analysis import MODE_COLUMNS, linearize, modes, stroke_violation
+    from ..analysis import MODE_COLUMNS, commanded_stroke_violation, linearize, modes
 
     params, command = load_params_command(args)
-    reason = stroke_violation(params, command.pose(args.t0))
+    reason = commanded_stroke_violation(params, command, args.t0)
     if reason is not None:
         raise BadInput(f"commanded pose at t0 = {args.t0:g} s is outside the workspace: {reason}")
     say("linearising the closed loop at its equilibrium (jax.jacfwd; compiled once, then "

@@ -33,9 +33,11 @@ exports of other versions from its folder and keeps the newest `MAX_EXPORTS` of 
 (`prune`), so the folder does not grow with every change of the source.  Clearing it is
 deleting the folder; it is rebuilt as needed.
 
-Used by the sweep's chunk function (`sweep/_export.py`, folder `ddts_sweep_exports`) and
-by `simulate`'s programs (`on_disk`, folder `ddts_simulate_exports`), only while the
-compilation cache is on (the library never turns it on itself).
+Used by the sweep's chunk function (`sweep/_export.py`, folder `ddts_sweep_exports`), by
+`simulate`'s programs (`on_disk`, folder `ddts_simulate_exports`) and by the dwells and the
+linearisation (`analysis/_dwell.py`, `analysis/_linearize.py`, folder
+`ddts_analysis_exports`), only while the compilation cache is on (the library never turns
+it on itself).
 """
 
 from __future__ import annotations
