@@ -123,6 +123,11 @@ def test_fit_plot_keeps_positions_and_angles_apart(params, log_file, tmp_path):
     (tmp_path / "pose_fit.png").write_bytes(figure_bytes(fig, ".png"))
 
 
+def _drop_jacobian(out):
+    r, _, status, t_end = out
+    return r, status, t_end
+
+
 def test_trial_step_into_a_failing_region_is_rejected(monkeypatch):
     """Levenberg-Marquardt (optimistix, the fit's own step) on a residual whose 'simulation'
     fails for theta > 1.5 (status STROKE at t = 0.25 s): r = exp(theta) - e from theta = -2,
@@ -151,6 +156,7 @@ def test_trial_step_into_a_failing_region_is_rejected(monkeypatch):
         return r, J, status, jnp.where(bad, 0.25, 1.0)[None]
 
     monkeypatch.setattr(_fit, "residuals_jacobian_status", fake)
+    monkeypatch.setattr(_fit, "residuals_status", lambda th, pb: _drop_jacobian(fake(th, pb)))
     problem = FakeProblem(logs=(FakeLog(weight=jnp.ones((4, 1))),))
     theta, _, r, _, iterations, converged, history, extra = _fit._run_lm(
         problem, jnp.array([[-2.0]]), 4, 50, 1e-8, 1e-10, None, ["fake.csv"])  # fmt: skip
@@ -163,6 +169,8 @@ def test_trial_step_into_a_failing_region_is_rejected(monkeypatch):
                      "status": "stroke limit exceeded", "t": 0.25}  # fmt: skip
     # the loss never went up: every accepted point is one whose simulation succeeded
     assert all(b <= a for a, b in zip(history, history[1:]))
+    # a rejected trial costs a residual only: one Jacobian per accepted iteration
+    assert extra["jacobian_evaluations"] == iterations - rejected["total"]
     text = rejection_text(rejected)
     assert text.startswith(f"{rejected['total']} trial step(s) rejected: ")
     assert (f"because the simulation failed (first: iteration {first['iteration']}, "
@@ -197,7 +205,12 @@ def test_failed_fixed_step_jacobian_falls_back_to_the_accurate_one(monkeypatch):
             r, J, status, t_end = accurate(theta, problem)
             return r, jnp.where(theta[0] > -0.5, jnp.nan, 1.1 * J), status, t_end
 
+        def jacobian(self, theta, problem):
+            return self(theta, problem)[1]
+
     monkeypatch.setattr(_fit, "residuals_jacobian_status", accurate)
+    monkeypatch.setattr(_fit, "residuals_status",
+                        lambda th, pb: _drop_jacobian(accurate(th, pb)))  # fmt: skip
     monkeypatch.setattr(_fit, "FixedStepEvaluate", FakeFixed)
     problem = FakeProblem(logs=(FakeLog(weight=jnp.ones((4, 1))),))
     theta, _, r, _, iterations, converged, history, extra = _fit._run_lm(

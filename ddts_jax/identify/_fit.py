@@ -2,10 +2,13 @@
 
 Levenberg-Marquardt is `optimistix.LevenbergMarquardt` on the residual vector, stepped from
 Python (its `init` / `step` / `terminate`, the step jitted once) so that each iteration can be
-reported and the budget `max_iter` enforced.  Each step evaluates the residual, its Jacobian
-(one forward-mode solve with one tangent per fitted key) and the simulations' `Status` at the
-solver's trial point, and hands the linear model r + J (y - y0) to optimistix: a trial whose
-simulation failed is rejected (and counted in the report), a start that fails raises
+reported and the budget `max_iter` enforced.  Each step evaluates the residual and the
+simulations' `Status` at the solver's trial point (one solve, no derivative), asks the
+solver whether it accepts the trial (its trust region judges by the loss there alone), and
+only for an accepted trial evaluates the Jacobian (one forward-mode solve with one tangent
+per fitted key, or the fixed-step loop's), which is the expensive part: a rejected trial
+costs one plain solve.  It hands the linear model r + J (y - y0) to optimistix: a trial
+whose simulation failed is rejected (and counted in the report), a start that fails raises
 `FitError`.  It stops when the Gauss-Newton step promises no further decrease of the loss
 (`_run_lm`).  Several starts run together under `vmap` (a batch of solves); the start with
 the smallest loss wins.
@@ -37,6 +40,7 @@ from ._loss import (
     initial_values,
     residuals_and_jacobian,
     residuals_jacobian_status,
+    residuals_status,
     to_theta,
     values_text,
 )
@@ -168,20 +172,58 @@ def _gauss_newton_prediction(solver, y, r, J):
     return promised, small
 
 
-@eqx.filter_jit
-def _lm_step(solver, ys, states, done, problem, evaluate):
-    """One iteration of every start; `evaluate(theta, problem)` gives r, J, status, t_end
-    (`residuals_jacobian_status` or a `FixedStepEvaluate`)."""
+def _trial_residual(state, r, status):
+    """The residual the solver judges a trial by: a trial whose simulation failed gets a
+    loss far above the current one, so that it is rejected (the first step, at the start,
+    is always accepted: the caller stops there)."""
+    failed = jnp.any(status != Status.OK)
+    loss_now = 0.5 * jnp.sum(state.f_info.residual**2)
+    high = jnp.full_like(r, jnp.sqrt((4.0 * loss_now + 2e6) / r.size))
+    return jnp.where(failed & ~state.first_step, high, r), failed
 
-    def one(y, state, finished):
+
+@eqx.filter_jit
+def _lm_trial(solver, ys, states, problem, residual):
+    """Every start's trial point evaluated without a derivative: r, status, t_end there
+    (`residual(theta, problem)`, `residuals_status`) and whether the solver accepts it.
+    Optimistix's trust region accepts or rejects by the loss at the trial point and the
+    current point's linear model alone, so the trial's Jacobian is not needed for that
+    (a zero one stands in): only an accepted trial needs it (`_run_lm`)."""
+
+    def one(y, state):
+        y_eval = state.y_eval
+        r, status, t_end = residual(y_eval, problem)
+        r_used, _ = _trial_residual(state, r, status)
+        J0 = jnp.zeros((r.size, y.size), r.dtype)
+        _, state_new, _ = solver.step(_linearised, y, (r_used, J0, y_eval), _OPTIONS, state,
+                                      _TAGS)  # fmt: skip
+        return r, status, t_end, state_new.num_accepted_steps > state.num_accepted_steps
+
+    return eqx.filter_vmap(one)(ys, states)
+
+
+@eqx.filter_jit
+def _trial_jacobians(states, problem, fixed):
+    """J (starts, N, p) at every start's trial point: forward mode through the adaptive
+    solve (`residuals_jacobian_status`) where `fixed` is None, else `fixed.jacobian` (a
+    `FixedStepEvaluate`: through the fixed-step loop)."""
+
+    def one(y):
+        if fixed is None:
+            return residuals_jacobian_status(y, problem)[1]
+        return fixed.jacobian(y, problem)
+
+    return eqx.filter_vmap(one)(states.y_eval)
+
+
+@eqx.filter_jit
+def _lm_step(solver, ys, states, done, r, J, status, t_end):
+    """One iteration of every start, given r, status, t_end at its trial point (`_lm_trial`)
+    and J there (the trial's Jacobian where it is accepted; anything where rejected)."""
+
+    def one(y, state, finished, r, J, status, t_end):
         y_eval = state.y_eval  # the trial point optimistix evaluates in this step
-        r, J, status, t_end = evaluate(y_eval, problem)
-        failed = jnp.any(status != Status.OK)
-        # a trial whose simulation failed is rejected: its loss is set far above the current
-        # one (the first step, at the start, is always accepted: the caller stops there)
-        loss_now = 0.5 * jnp.sum(state.f_info.residual**2)
-        high = jnp.full_like(r, jnp.sqrt((4.0 * loss_now + 2e6) / r.size))
-        r_used = jnp.where(failed & ~state.first_step, high, r)
+        r_used, failed = _trial_residual(state, r, status)
         y_new, state_new, _ = solver.step(_linearised, y, (r_used, J, y_eval), _OPTIONS,
                                           state, _TAGS)  # fmt: skip
         term, result = solver.terminate(_linearised, y_new, (r_used, J, y_eval), _OPTIONS,
@@ -198,11 +240,10 @@ def _lm_step(solver, ys, states, done, problem, evaluate):
         state_out = eqx.combine(keep(old_arrays, state_arrays), state_static)
         res = state_out.f_info.residual
         trial = {"loss": 0.5 * jnp.sum(r**2), "accepted": accepted, "status": status,
-                 "t_end": t_end, "promised": promised, "small_step": small,
-                 "jac_ok": jnp.all(jnp.isfinite(J)) | failed}  # fmt: skip
+                 "t_end": t_end, "promised": promised, "small_step": small}  # fmt: skip
         return y_out, state_out, finished | term, result, 0.5 * jnp.sum(res**2), trial
 
-    return eqx.filter_vmap(one)(ys, states, done)
+    return eqx.filter_vmap(one)(ys, states, done, r, J, status, t_end)
 
 
 def _jacobian_of(state):
@@ -378,9 +419,7 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
 
     solver = _lm_solver(rtol, atol)
     states = _lm_init(solver, ys, problem, n_res)
-    evaluate = residuals_jacobian_status
-    if jacobian_method == "fixed-step":
-        evaluate = FixedStepEvaluate(jacobian_step())
+    fixed = FixedStepEvaluate(jacobian_step()) if jacobian_method == "fixed-step" else None
     fallback: list[int] = []  # iterations whose fixed-step Jacobian failed
     n_eff = sum(int(np.sum(np.asarray(log.weight) > 0)) for log in problem.logs)
     n_starts = ys.shape[0]
@@ -395,14 +434,24 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
     r0 = None
     last_promised = np.full(n_starts, np.inf)  # at the last accepted point, in units of s^2
     it = 0
+    n_jacobians = 0
     for it in range(1, max_iter + 1):
         was_done = done.copy()
-        out = _lm_step(solver, ys, states, jnp.asarray(done), problem, evaluate)
-        if evaluate is not residuals_jacobian_status and not np.all(
-                np.asarray(out[-1]["jac_ok"]) | was_done):  # the fixed step failed: redo
-            evaluate = residuals_jacobian_status  # accurately, and so on to the end
-            fallback.append(it)
-            out = _lm_step(solver, ys, states, jnp.asarray(done), problem, evaluate)
+        # the trial points without a derivative first; the Jacobian only where accepted
+        r, status, t_end, accept = _lm_trial(solver, ys, states, problem, residuals_status)
+        need = np.asarray(accept) & ~was_done
+        if need.any():
+            J = _trial_jacobians(states, problem, fixed)
+            n_jacobians += 1
+            sim_failed = np.any(np.asarray(status) != Status.OK, axis=1)
+            ok = np.all(np.isfinite(np.asarray(J)), axis=(1, 2)) | ~need | sim_failed
+            if fixed is not None and not np.all(ok):
+                fixed = None  # the fixed step failed: accurately, and so on to the end
+                fallback.append(it)
+                J = _trial_jacobians(states, problem, fixed)
+        else:  # every trial rejected: the solver keeps its current linear model
+            J = jnp.zeros((ys.shape[0], n_res, ys.shape[1]), jnp.float64)
+        out = _lm_step(solver, ys, states, jnp.asarray(done), r, J, status, t_end)
         ys, states, term, _, loss, trial = out
         trial = jax.tree.map(np.asarray, trial)
         loss = np.where(np.isfinite(np.asarray(loss)) & ~failed, np.asarray(loss), np.inf)
@@ -485,6 +534,7 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
                      "standard error (a plateau or a poor start: not converged)",
             "": f"iteration budget ({max_iter}) spent"}.get(why[best], why[best])  # fmt: skip
     extra = {"stopped": stop, "rejected_steps": rejected[best], "dropped_starts": dropped,
+             "jacobian_evaluations": n_jacobians,
              "jacobian_method": "adaptive" if fallback[:1] == [1] else jacobian_method,
              "jacobian_fallback": fallback[:1]}
     return np.asarray(ys[best]), J, r, r0, it, converged, history, extra

@@ -91,6 +91,11 @@ class FixedStepEvaluate(eqx.Module):
         J = fixed_step_jacobian(theta, problem, self.dt)
         return _residuals_of(problem, sims), J, status, t_end
 
+    def jacobian(self, theta, problem: Problem):
+        """J alone (what Levenberg-Marquardt asks for at an accepted trial point, whose
+        residual it already has: `_fit._run_lm`)."""
+        return fixed_step_jacobian(theta, problem, self.dt)
+
 
 _accurate = eqx.filter_jit(residuals_jacobian_status)
 

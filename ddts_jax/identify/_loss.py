@@ -177,6 +177,14 @@ def residuals_plain(theta, problem: Problem) -> Array:
     return _residuals_of(problem, predict(problem, theta))
 
 
+def residuals_status(theta, problem: Problem):
+    """The residual vector (N,) and per log the `Status` (int32 (L,)) and the time reached
+    (L,) of the simulation at `theta`, without a derivative (what a Levenberg-Marquardt
+    trial needs to be accepted or rejected)."""
+    sims, status, t_end = simulate_logs(problem, theta)
+    return _residuals_of(problem, sims), status, t_end
+
+
 def residuals_jacobian_status(theta, problem: Problem):
     """The residual vector (N,), its Jacobian (N, p) by forward mode through the solve, and
     per log the `Status` (int32 (L,)) and the time reached (L,) of the simulation at
