@@ -12,12 +12,15 @@ cumulative per top-level package).
 `model_traces` counts calls of the model's vector field and equilibrium while JAX traces
 (and the fixed-step engine's vector field, the dwells'; 0: no program of the model was
 traced; the linearisation of `modes` and of `freqresp`'s linear method is not counted there,
-`traced` names its programs); `traced` names the programs JAX traced (a warm
+`traced` names its programs); `by_program`: the twelve programs with the most trace +
+lower + compile seconds, each
+split; `identify` is benchmarks/latency.py's six-key fit of a 10 s log.
+`traced` names the programs JAX traced (a warm
 run traces only the wrapper that calls the exported program, under the program's name:
 milliseconds of `trace_s`).
 
     python benchmarks/latency_split.py [--t1 0.1] [--changed 0.2] [--repeats 2]
-        [--verbs simulate,freqresp,modes,linear] [--source DIR] [--out FILE]
+        [--verbs simulate,freqresp,modes,linear,identify] [--source DIR] [--out FILE]
 
 Writes benchmarks/latency_split.json (default) and prints one line per run.
 """
@@ -34,6 +37,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+#: `ddts identify` as benchmarks/latency.py runs it (its inputs made by its recipe)
+IDENTIFY = ["identify", "--log", "log.csv", "--params", "init.toml", "--fit",
+            "hydraulics.beta_e,hydraulics.K_c,friction.B_p,friction.F_f,servo.K_g,table.m_T",
+            "--channels", "l_p,dp", "--max-iter", "30", "--out", "fitted.toml"]  # fmt: skip
 CHILD = r"""
 import json, sys, time
 t_start = time.perf_counter()
@@ -61,9 +68,14 @@ EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
           "/jax/compilation_cache/cache_retrieval_time_sec": "cache_load_s"}
 split = {v: 0.0 for v in EVENTS.values()}
 counts = {v: 0 for v in EVENTS.values()}
+by_program = {}
 def listener(event, duration, **kw):
     if event == "/jax/core/compile/jaxpr_trace_duration":
         traced.append(kw.get("fun_name"))
+    if event in EVENTS and event != "/jax/compilation_cache/cache_retrieval_time_sec":
+        row = by_program.setdefault(str(kw.get("fun_name")), {})
+        row[EVENTS[event]] = row.get(EVENTS[event], 0.0) + duration
+        row["n_" + EVENTS[event]] = row.get("n_" + EVENTS[event], 0) + 1
     if event in EVENTS:
         split[EVENTS[event]] += duration
         counts[EVENTS[event]] += 1
@@ -74,7 +86,9 @@ t_main = time.perf_counter() - t1
 out = {"rc": code, "total_s": time.perf_counter() - t_start, "import_s": t_import,
        "cli_import_s": t0 - t_start, "main_s": t_main, **split,
        "counts": counts, "model_traces": model["traces"],
-       "traced": sorted(set(traced) - {"convert_element_type", "stage", "_fn"})}
+       "traced": sorted(set(traced) - {"convert_element_type", "stage", "_fn"}),
+       "by_program": {k: v for k, v in sorted(by_program.items(),
+                      key=lambda kv: -sum(kv[1].values()))[:12]}}
 out["rest_s"] = t_main - split["trace_s"] - split["lower_s"] - split["compile_or_load_s"]
 print("SPLIT " + json.dumps(out))
 """
@@ -130,7 +144,8 @@ def main() -> None:
     verbs = {"simulate": (argv, ["simulate", "--t1", f"{a.changed:g}", "--out", "b.csv"]),
              "freqresp": (fr + ["--out", "fa.csv"], fr + ["--fmin", "0.4", "--out", "fb.csv"]),
              "modes": (["modes"], None),
-             "linear": (fr[:-1] + ["linear", "--out", "la.csv"], None)}  # fmt: skip
+             "linear": (fr[:-1] + ["linear", "--out", "la.csv"], None),
+             "identify": (IDENTIFY, None)}  # fmt: skip
     chosen = a.verbs.split(",")
     bad = [v for v in chosen if v not in verbs]
     if bad:
@@ -149,6 +164,11 @@ def main() -> None:
             floors.append(time.perf_counter() - t)
         res["floor_s"], res["floor_runs_s"] = min(floors), floors
         res["import_times_s"] = import_times(env, work)
+        if "identify" in chosen:  # latency.py's recipe: a 10 s log, six keys 10 % off
+            sys.path.insert(0, str(ROOT / "benchmarks"))
+            from latency import make_identify_inputs
+
+            make_identify_inputs(Path(work), {**env, "DDTS_CACHE_DIR": ""})
         plan = []
         for verb in chosen:
             first, changed = verbs[verb]

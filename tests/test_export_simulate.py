@@ -202,3 +202,18 @@ def test_tracers_and_unkeyable_arguments_are_traced(tmp_path):
     assert not list(tmp_path.glob("*.jaxexport"))
     assert float(h(x)) == 5.0  # outside a transformation: exported
     assert h.loaded is False and len(list(tmp_path.glob("*.jaxexport"))) == 1
+
+
+def test_committed_and_uncommitted_arguments_share_one_compiled_program(tmp_path):
+    """An array from `jnp.asarray` (not committed to a device) and one committed to it (as
+    the solver's outputs in identification are) are the same signature of the exported
+    program: one compile, not two (identification's first trial point and its later ones
+    compiled the Jacobian program twice before, 16.5 s each cold)."""
+    f = _function(tmp_path, lambda x: jnp.cos(x) * 2.0, "c")
+    x = jnp.asarray(np.linspace(0.0, 1.0, 5))
+    y = jax.device_put(x + 1.0, jax.devices()[0])
+    assert not x.committed and y.committed
+    np.testing.assert_array_equal(f(x), jnp.cos(x) * 2.0)
+    np.testing.assert_array_equal(f(y), jnp.cos(y) * 2.0)
+    (entry,) = [e for e in f._entries.values() if e is not None]
+    assert entry.call._cache_size() == 1

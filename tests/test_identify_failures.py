@@ -123,6 +123,15 @@ def test_fit_plot_keeps_positions_and_angles_apart(params, log_file, tmp_path):
     (tmp_path / "pose_fit.png").write_bytes(figure_bytes(fig, ".png"))
 
 
+def _unexported(monkeypatch, _lm):
+    """The fit's solve programs traced here, with the fakes (never an export on disk that a
+    cache turned on by an earlier test in this process could serve)."""
+    import equinox as eqx
+
+    monkeypatch.setattr(_lm, "_trial_residuals", eqx.filter_jit(_lm._trial_residuals_fn))
+    monkeypatch.setattr(_lm, "_trial_jacobians", eqx.filter_jit(_lm._trial_jacobians_fn))
+
+
 def _drop_jacobian(out):
     r, _, status, t_end = out
     return r, status, t_end
@@ -138,7 +147,7 @@ def test_trial_step_into_a_failing_region_is_rejected(monkeypatch):
     import equinox as eqx
     import jax.numpy as jnp
 
-    from ddts_jax.identify import _fit
+    from ddts_jax.identify import _lm
     from ddts_jax.identify._failures import rejection_text
 
     class FakeLog(eqx.Module):
@@ -155,10 +164,11 @@ def test_trial_step_into_a_failing_region_is_rejected(monkeypatch):
         status = jnp.where(bad, ddts.Status.STROKE, ddts.Status.OK).astype(jnp.int32)[None]
         return r, J, status, jnp.where(bad, 0.25, 1.0)[None]
 
-    monkeypatch.setattr(_fit, "residuals_jacobian_status", fake)
-    monkeypatch.setattr(_fit, "residuals_status", lambda th, pb: _drop_jacobian(fake(th, pb)))
+    monkeypatch.setattr(_lm, "residuals_jacobian_status", fake)
+    monkeypatch.setattr(_lm, "residuals_status", lambda th, pb: _drop_jacobian(fake(th, pb)))
+    _unexported(monkeypatch, _lm)
     problem = FakeProblem(logs=(FakeLog(weight=jnp.ones((4, 1))),))
-    theta, _, r, _, iterations, converged, history, extra = _fit._run_lm(
+    theta, _, r, _, iterations, converged, history, extra = _lm._run_lm(
         problem, jnp.array([[-2.0]]), 4, 50, 1e-8, 1e-10, None, ["fake.csv"])  # fmt: skip
     assert converged and abs(theta[0] - 1.0) < 1e-6, (theta, history)
     rejected = extra["rejected_steps"]
@@ -185,7 +195,7 @@ def test_failed_fixed_step_jacobian_falls_back_to_the_accurate_one(monkeypatch):
     import equinox as eqx
     import jax.numpy as jnp
 
-    from ddts_jax.identify import _fit
+    from ddts_jax.identify import _lm
 
     class FakeLog(eqx.Module):
         weight: jnp.ndarray
@@ -208,12 +218,13 @@ def test_failed_fixed_step_jacobian_falls_back_to_the_accurate_one(monkeypatch):
         def jacobian(self, theta, problem):
             return self(theta, problem)[1]
 
-    monkeypatch.setattr(_fit, "residuals_jacobian_status", accurate)
-    monkeypatch.setattr(_fit, "residuals_status",
+    monkeypatch.setattr(_lm, "residuals_jacobian_status", accurate)
+    monkeypatch.setattr(_lm, "residuals_status",
                         lambda th, pb: _drop_jacobian(accurate(th, pb)))  # fmt: skip
-    monkeypatch.setattr(_fit, "FixedStepEvaluate", FakeFixed)
+    monkeypatch.setattr(_lm, "FixedStepEvaluate", FakeFixed)
+    _unexported(monkeypatch, _lm)
     problem = FakeProblem(logs=(FakeLog(weight=jnp.ones((4, 1))),))
-    theta, _, r, _, iterations, converged, history, extra = _fit._run_lm(
+    theta, _, r, _, iterations, converged, history, extra = _lm._run_lm(
         problem, jnp.array([[-2.0]]), 4, 50, 1e-8, 1e-10, None, ["fake.csv"],
         jacobian_method="fixed-step")  # fmt: skip
     assert converged and abs(theta[0] - 1.0) < 1e-6, (theta, history)

@@ -1,7 +1,7 @@
 """Failed simulations during a fit: the error raised when the start fails, and the text that
 names the log, the `Status`, the time and (at the stroke limit) the legs.
 
-Levenberg-Marquardt rejects a trial step whose simulation failed (`_fit._lm_step`) and counts
+Levenberg-Marquardt rejects a trial step whose simulation failed (`_lm._lm_step`) and counts
 it in the report (`rejected_steps`); a start whose simulation fails cannot be improved (there
 is no accepted point to step from), so `identify` raises `FitError` there.
 """

@@ -14,7 +14,7 @@ where J^T r ~ 0, and r ~ 0 or orthogonal to J's error at a good fit).  Here
 
 A fixed step is stable only below a limit set by the fastest closed-loop poles: where the
 fixed-step solve of any log fails (non-finite state, stroke), J is returned as NaN and the
-caller (`_fit._run_lm`) redoes that iteration, and the rest of the fit, with the accurate
+caller (`_lm._run_lm`) redoes that iteration, and the rest of the fit, with the accurate
 forward-mode Jacobian (`_loss.residuals_jacobian_status`).  `FixedStepEvaluate` is what
 the iterations call.  The covariance (standard errors, intervals, correlations) is always
 taken from the accurate Jacobian at the optimum (`accurate_jacobian`: one forward-mode
@@ -93,7 +93,7 @@ class FixedStepEvaluate(eqx.Module):
 
     def jacobian(self, theta, problem: Problem):
         """J alone (what Levenberg-Marquardt asks for at an accepted trial point, whose
-        residual it already has: `_fit._run_lm`)."""
+        residual it already has: `_lm._run_lm`)."""
         return fixed_step_jacobian(theta, problem, self.dt)
 
 

@@ -25,8 +25,9 @@ never used again, age out.  (JAX's own bound, `jax_compilation_cache_max_size`, 
 used: it rescans the whole folder on every write, and every write fails in a folder that has
 entries written without it.)  Clearing it is deleting the folder (`compilation_cache_dir()`
 says which); it is rebuilt as needed.  The folder also holds the traced programs of
-`simulate`, of the sweep and of the analyses (`ddts_simulate_exports/`, `ddts_sweep_exports/`,
-`ddts_analysis_exports/`: `_export.py`), so that a later process need not trace them either; deleting the folder clears them too.
+`simulate`, of the sweep, of the analyses and of identification (`ddts_simulate_exports/`,
+`ddts_sweep_exports/`, `ddts_analysis_exports/`, `ddts_identify_exports/`: `_export.py`),
+so that a later process need not trace them either; deleting the folder clears them too.
 
 Solves compiled with equinox's default error mode contain host callbacks (diffrax's checks of
 the sample times are `eqx.error_if` on traced values), which JAX does not write to the

@@ -36,7 +36,8 @@ deleting the folder; it is rebuilt as needed.
 Used by the sweep's chunk function (`sweep/_export.py`, folder `ddts_sweep_exports`), by
 `simulate`'s programs (`on_disk`, folder `ddts_simulate_exports`) and by the dwells and the
 linearisation (`analysis/_dwell.py`, `analysis/_linearize.py`, folder
-`ddts_analysis_exports`), only while the compilation cache is on (the library never turns
+`ddts_analysis_exports`) and by identification's residual and Jacobian programs
+(`identify/_lm.py`, folder `ddts_identify_exports`), only while the compilation cache is on (the library never turns
 it on itself).
 """
 
@@ -289,8 +290,23 @@ class ExportedFunction:
         if entry is None:
             return self.traced(*args)
         fn = entry.call if entry.compiled is None else entry.compiled
-        out = jax.tree.unflatten(entry.out_tree, fn(*leaves))
+        out = jax.tree.unflatten(entry.out_tree, fn(*_committed(leaves)))
         return eqx.combine(out, entry.out_static)
+
+
+def _committed(leaves: list) -> list:
+    """Every array committed to the device it is on.  `jax.jit` keys its compiled code by
+    whether each argument is committed to a device (an array made by `jnp.asarray` is not;
+    one returned by a compiled program is), and the two kinds lower to different programs:
+    a fit whose first trial point came from `jnp.asarray` and the next ones from the solver
+    compiled the exported Jacobian program twice (33 s instead of 16.5 s cold, 2 loads warm:
+    benchmarks/latency_split_identify_after.json before this)."""
+    out = []
+    for x in leaves:
+        if isinstance(x, jax.Array) and not getattr(x, "committed", True):
+            x = jax.device_put(x, next(iter(x.devices())))
+        out.append(x)
+    return out
 
 
 class on_disk:  # noqa: N801  (used as a decorator-like wrapper)
