@@ -189,23 +189,27 @@ def main() -> None:
     floor = statistics.median(floors)
     rows = []
 
-    def measure(name, argv, target_warm=None, target_cold=None, cold=True, env=env):
+    def measure(name, argv, target_warm=None, target_cold=None, cold=True, env=env,
+                may_fail=False):  # fmt: skip
+        # may_fail: an exit status other than 0 is recorded (`exit_codes`), not fatal
         cache = Path(env["DDTS_CACHE_DIR"])
         shutil.rmtree(cache, ignore_errors=True)
         cold_s, rc, err = wall(argv, work, env) if cold else (float("nan"), 0, "")
-        if rc != 0:
+        codes = [rc]
+        if rc != 0 and not may_fail:
             raise SystemExit(f"{name}: exit {rc}: {err}")
         warm = []
         for _ in range(args.repeats):
             w, rc, err = wall(argv, work, env)
-            if rc != 0:
+            codes.append(rc)
+            if rc != 0 and not may_fail:
                 raise SystemExit(f"{name} (warm): exit {rc}: {err}")
             warm.append(w)
         row = {"name": name, "argv": argv, "cold_s": cold_s, "warm_s": statistics.median(warm),
                "warm_all_s": warm, "cold_x_floor": cold_s / floor,
                "warm_x_floor": statistics.median(warm) / floor,
                "target_warm_x_floor": target_warm,
-               "target_cold_x_floor": target_cold}  # fmt: skip
+               "target_cold_x_floor": target_cold, "exit_codes": codes}  # fmt: skip
         rows.append(row)
         print(f"{name:<62} cold {cold_s:7.2f} s  warm {row['warm_s']:7.2f} s  "
               f"({row['warm_x_floor']:.2f}x floor)", flush=True)  # fmt: skip
@@ -278,7 +282,8 @@ def main() -> None:
     identify = None
     if not args.skip_identify:
         argv = make_identify_inputs(work, env)
-        identify = measure("ddts identify, six keys, 10 s 1 kHz log", DDTS + argv)
+        identify = measure("ddts identify, six keys, 10 s 1 kHz log", DDTS + argv,
+                           may_fail=True)  # (exit 1: not converged; recorded)
         identify["x_one_10s_simulate_warm"] = identify["warm_s"] / one
         identify["x_one_10s_simulate_cold"] = identify["cold_s"] / one
         identify["target_x_one_10s_simulate"] = IDENTIFY_TARGETS
@@ -431,6 +436,8 @@ def table(result) -> str:
                           f"({r['cold_x_floor']:.2f}x)")  # fmt: skip
         if "x_one_10s_simulate_warm" in r:
             tw, tc = r.get("target_x_one_10s_simulate", (100, 200))
+            if any(r.get("exit_codes", [0])):
+                target.append(f"exit status {r['exit_codes']}")
             target.append(f"warm {r['x_one_10s_simulate_warm']:.0f}x, cold "
                           f"{r['x_one_10s_simulate_cold']:.0f}x one 10 s simulate "
                           f"({result['one_10s_simulate_after_compile_s'] * 1e3:.0f} ms); "

@@ -254,3 +254,17 @@ def test_rms_summary_keeps_positions_and_angles_apart():
     assert set(rms) == {"pose_position", "pose_angle"}
     assert rms["pose_position"] == pytest.approx(1e-3) and rms["pose_angle"] == pytest.approx(1e-6)
     assert GROUP_UNITS["pose_position"] == "m" and GROUP_UNITS["pose_angle"] == "rad"
+
+
+def test_stall_verdicts():
+    """A stalled Levenberg-Marquardt start: converged within a standard error ("stall"), or
+    where the Gauss-Newton step promises no more than the rejected trials' losses vary by
+    (the adaptive solve's resolution, "floor": the six-key fit of a noise-free 10 s log
+    promised 0.786 against trial losses 2055 above the current 5673, and was called
+    "stuck" before), else not converged ("stuck")."""
+    from ddts_jax.identify._lm import STALL_TOL_SE, stall_verdict
+
+    assert stall_verdict(0.5 * STALL_TOL_SE**2, 10.0, 0.0) == "stall"
+    assert stall_verdict(8.3, 0.786, 2055.0) == "floor"
+    assert stall_verdict(8.3, 0.786, 0.5) == "stuck"
+    assert stall_verdict(1e6, 1e5, 2e3) == "stuck"  # far from the optimum: a real promise

@@ -168,6 +168,17 @@ def _jacobian_of(state):
     return state.f_info.jac.as_matrix()  # (the linearised model's J: that of the residual)
 
 
+def stall_verdict(promised_se2: float, promised: float, spread: float) -> str:
+    """How a stalled start ended (`_run_lm`): "stall" (converged) where the last accepted
+    point's Gauss-Newton step promises at most 0.5 STALL_TOL_SE^2 s^2 (`promised_se2`: the
+    promise in units of s^2), "floor" (converged to the adaptive solve's resolution) where
+    the promise (`promised`, in units of the loss) is no more than `spread`, the largest
+    |trial loss - loss| of the trials rejected since, else "stuck" (not converged)."""
+    if promised_se2 <= 0.5 * STALL_TOL_SE**2:
+        return "stall"
+    return "floor" if promised <= spread else "stuck"
+
+
 def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patience=4,
             jacobian_method="adaptive"):
     """Levenberg-Marquardt from Python, one jitted step per iteration (all starts at once).
@@ -180,9 +191,11 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
     `norm(|d| / (atol + rtol |y|)) < 1`: the loss and the parameters stop changing, which
     saves the steps an LM solver otherwise takes, and rejects, at the solver's noise floor
     while its trust region shrinks; or (c) `patience` iterations pass without a relative
-    decrease above rtol (a stall: converged where the last accepted point's Gauss-Newton
-    step is within STALL_TOL_SE standard errors, at the solver's noise floor; otherwise
-    stuck, not converged).  A trial whose simulation failed is
+    decrease above rtol, or a rejected trial lands on the very point of the one before (its
+    loss equal bit for bit: the trust region has not moved it), a stall: converged where the
+    last accepted point's Gauss-Newton step is within STALL_TOL_SE standard errors, or
+    where it promises less than the rejected trials' losses differ from the current one
+    by (the adaptive solve's resolution: "floor"); otherwise stuck, not converged.  A trial whose simulation failed is
     rejected and recorded; a start that fails raises `FitError` (every start failed) or is
     dropped with a warning."""
     from ._failures import FitError, failure_detail, first_failure
@@ -196,6 +209,7 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
     done = np.zeros(n_starts, dtype=bool)
     failed = np.zeros(n_starts, dtype=bool)  # starts whose first simulation failed
     why = [""] * n_starts  # how each start stopped
+    floor_text = [("", "")] * n_starts  # (promised, spread) of a "floor" stop
     losses: list[np.ndarray] = []  # loss of every start after each iteration
     history: list[float] = []
     rejected = [{"total": 0, "failed_simulation": 0, "no_decrease": 0, "failures": []}
@@ -203,6 +217,10 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
     dropped: list[str] = []
     r0 = None
     last_promised = np.full(n_starts, np.inf)  # at the last accepted point, in units of s^2
+    promised_abs = np.full(n_starts, np.inf)  # the same, in units of the loss
+    spread = np.zeros(n_starts)  # largest |trial loss - loss| of the trials since accepted
+    last_trial = np.full(n_starts, np.nan)  # the loss of the last rejected trial
+    repeated = np.zeros(n_starts, dtype=bool)  # ... equal to the one before: the same point
     it = 0
     n_jacobians = 0
     for it in range(1, max_iter + 1):
@@ -241,12 +259,17 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
             # first start that did not fail)
             r0 = np.asarray(states.f_info.residual[int(np.argmin(failed))])
         else:
+            repeated[:] = False
             for i in np.flatnonzero(~was_done & ~trial["accepted"]):
                 rec = rejected[i]
                 rec["total"] += 1
                 f = first_failure(trial["status"][i], trial["t_end"][i])
                 if f is None:
                     rec["no_decrease"] += 1
+                    t_loss = float(trial["loss"][i])
+                    spread[i] = max(spread[i], abs(t_loss - float(loss[i])))
+                    repeated[i] = t_loss == last_trial[i]
+                    last_trial[i] = t_loss
                 else:
                     rec["failed_simulation"] += 1
                     if len(rec["failures"]) < 20:
@@ -264,20 +287,31 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
         if len(losses) > patience:
             before = losses[-1 - patience]
             stalled = ~was_done & ~done & (before - loss <= rtol * np.abs(loss) + 1e-300)
+        # a rejected trial at the very point of the one before (the same loss, bit for bit):
+        # the trust region has not moved it, and will not for several more iterations
+        # (optimistix's damping is small next to J^T J there): the step and the loss have
+        # stopped changing, so the stall is decided now rather than after `patience`
+        stalled = stalled | (~was_done & ~done & repeated)
         accepted_now = ~was_done & trial["accepted"]
         last_promised = np.where(accepted_now, trial["promised"] / np.maximum(s2, 1e-300),
                                  last_promised)  # fmt: skip
+        promised_abs = np.where(accepted_now, trial["promised"], promised_abs)
+        spread = np.where(accepted_now, 0.0, spread)
+        last_trial = np.where(accepted_now, np.nan, last_trial)
         for i in range(n_starts):
             if cauchy[i]:
                 why[i] = "cauchy"
             elif gn[i]:
                 why[i] = "gauss-newton"
             elif stalled[i]:
-                # a stall is convergence only where the last accepted point's Gauss-Newton
-                # step is within STALL_TOL_SE standard errors (the solver's noise floor);
-                # elsewhere the start is stuck (a plateau, a poor start)
-                ok = last_promised[i] <= 0.5 * STALL_TOL_SE**2
-                why[i] = "stall" if ok else "stuck"
+                # a stall is convergence where the last accepted point's Gauss-Newton step
+                # is within STALL_TOL_SE standard errors, or where it promises less than the
+                # loss changes by between the rejected trials (the adaptive solve's
+                # resolution of the residual: a nearby point takes other steps, and its loss
+                # differs by more than the linear model can promise); elsewhere the start
+                # is stuck (a plateau, a poor start, a wrong Jacobian)
+                why[i] = stall_verdict(last_promised[i], promised_abs[i], spread[i])
+                floor_text[i] = (f"{promised_abs[i]:.3g}", f"{spread[i]:.3g}")
         done = done | cauchy | gn | stalled
         best = int(np.argmin(loss))
         history.append(float(loss[best]))
@@ -299,9 +333,15 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
                             "standard errors, or below fit_rtol/fit_atol)",
             "stall": f"no relative loss decrease above fit_rtol in {patience} iterations, "
                      f"the Gauss-Newton step within {STALL_TOL_SE:g} standard error",
+            "floor": "the trial steps are rejected, and their loss differs from the current "
+                     f"one by up to {floor_text[best][1]}, more than the Gauss-Newton step "
+                     f"promises ({floor_text[best][0]}): converged to the resolution of the "
+                     "adaptive solve (a tighter solver tolerance resolves more; the standard "
+                     "errors do not include this floor)",
             "stuck": f"no relative loss decrease above fit_rtol in {patience} iterations "
                      f"although the Gauss-Newton step is longer than {STALL_TOL_SE:g} "
-                     "standard error (a plateau or a poor start: not converged)",
+                     "standard error and promises more than the trial losses vary by (a "
+                     "plateau, a poor start or a wrong Jacobian: not converged)",
             "": f"iteration budget ({max_iter}) spent"}.get(why[best], why[best])  # fmt: skip
     extra = {"stopped": stop, "rejected_steps": rejected[best], "dropped_starts": dropped,
              "jacobian_evaluations": n_jacobians,
