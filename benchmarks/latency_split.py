@@ -20,7 +20,8 @@ run traces only the wrapper that calls the exported program, under the program's
 milliseconds of `trace_s`).
 
     python benchmarks/latency_split.py [--t1 0.1] [--changed 0.2] [--repeats 2]
-        [--verbs simulate,freqresp,modes,linear,identify] [--source DIR] [--out FILE]
+        [--verbs simulate,freqresp,modes,linear,identify,
+         simulate_plot,modes_plot,linear_plot] [--source DIR] [--out FILE]
 
 Writes benchmarks/latency_split.json (default) and prints one line per run.
 """
@@ -145,7 +146,12 @@ def main() -> None:
              "freqresp": (fr + ["--out", "fa.csv"], fr + ["--fmin", "0.4", "--out", "fb.csv"]),
              "modes": (["modes"], None),
              "linear": (fr[:-1] + ["linear", "--out", "la.csv"], None),
-             "identify": (IDENTIFY, None)}  # fmt: skip
+             "identify": (IDENTIFY, None),
+             # latency.py's rows with files and figures (issue 20: warm <= 3x the floor)
+             "simulate_plot": (["simulate", "--out", "o.csv", "--plot", "o.png"], None),
+             "modes_plot": (["modes", "--out", "m.csv", "--plot", "m.png"], None),
+             "linear_plot": (fr[:-1] + ["linear", "--out", "l.csv", "--plot", "l.png"], None)}
+    # fmt: skip
     chosen = a.verbs.split(",")
     bad = [v for v in chosen if v not in verbs]
     if bad:
