@@ -34,8 +34,13 @@ def test_other_values_reuse_the_traced_program(monkeypatch):
     traces = []
     field = lin.vector_field
     monkeypatch.setattr(lin, "vector_field", lambda *a: traces.append(1) or field(*a))
-    # a fresh jitted program (nothing traced yet, no export read from a cache folder)
-    monkeypatch.setattr(lin, "_operating_point_program", eqx.filter_jit(lin._operating_point_fn))
+    # a fresh jitted program: nothing traced yet (equinox caches a traced program per
+    # Python function, so a new function, not `_operating_point_fn` itself, which another
+    # test in this process may have traced) and no export read from a cache folder
+    def fresh(*args):
+        return lin._operating_point_fn(*args)
+
+    monkeypatch.setattr(lin, "_operating_point_program", eqx.filter_jit(fresh))
     params, command = ddts.load_params(), ddts.load_command()
     first = linearize(params, command, 0.0)
     n_first = len(traces)

@@ -195,9 +195,9 @@ def _run_lm(problem, ys, n_res, max_iter, rtol, atol, progress, sources, patienc
     loss equal bit for bit: the trust region has not moved it), a stall: converged where the
     last accepted point's Gauss-Newton step is within STALL_TOL_SE standard errors, or
     where it promises less than the rejected trials' losses differ from the current one
-    by (the adaptive solve's resolution: "floor"); otherwise stuck, not converged.  A trial whose simulation failed is
-    rejected and recorded; a start that fails raises `FitError` (every start failed) or is
-    dropped with a warning."""
+    by (the adaptive solve's resolution: "floor"); otherwise stuck, not converged.  A trial
+    whose simulation failed is rejected and recorded; a start that fails raises `FitError`
+    (every start failed) or is dropped with a warning."""
     from ._failures import FitError, failure_detail, first_failure
 
     solver = _lm_solver(rtol, atol)
