@@ -89,7 +89,8 @@ out = {"rc": code, "total_s": time.perf_counter() - t_start, "import_s": t_impor
        "counts": counts, "model_traces": model["traces"],
        "traced": sorted(set(traced) - {"convert_element_type", "stage", "_fn"}),
        "by_program": {k: v for k, v in sorted(by_program.items(),
-                      key=lambda kv: -sum(kv[1].values()))[:12]}}
+                      key=lambda kv: -sum(v for n, v in kv[1].items()
+                                               if not n.startswith("n_")))[:12]}}
 out["rest_s"] = t_main - split["trace_s"] - split["lower_s"] - split["compile_or_load_s"]
 print("SPLIT " + json.dumps(out))
 """

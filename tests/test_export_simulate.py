@@ -208,7 +208,7 @@ def test_committed_and_uncommitted_arguments_share_one_compiled_program(tmp_path
     """An array from `jnp.asarray` (not committed to a device) and one committed to it (as
     the solver's outputs in identification are) are the same signature of the exported
     program: one compile, not two (identification's first trial point and its later ones
-    compiled the Jacobian program twice before, 16.5 s each cold)."""
+    compiled the Jacobian program twice before)."""
     f = _function(tmp_path, lambda x: jnp.cos(x) * 2.0, "c")
     x = jnp.asarray(np.linspace(0.0, 1.0, 5))
     y = jax.device_put(x + 1.0, jax.devices()[0])

@@ -299,8 +299,7 @@ def _committed(leaves: list) -> list:
     whether each argument is committed to a device (an array made by `jnp.asarray` is not;
     one returned by a compiled program is), and the two kinds lower to different programs:
     a fit whose first trial point came from `jnp.asarray` and the next ones from the solver
-    compiled the exported Jacobian program twice (33 s instead of 16.5 s cold, 2 loads warm:
-    benchmarks/latency_split_identify_after.json before this)."""
+    compiled the exported Jacobian program twice (`tests/test_export_simulate.py`)."""
     out = []
     for x in leaves:
         if isinstance(x, jax.Array) and not getattr(x, "committed", True):
