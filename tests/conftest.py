@@ -124,3 +124,40 @@ def interrupt_second_chunk(monkeypatch):
         monkeypatch.undo()
 
     return run
+
+
+_TRACE_COUNTING_CHILD = r"""
+import importlib, json, sys
+from ddts_jax.cli import main, own_process_settings
+own_process_settings(True)  # as the `ddts` process sets itself up, before JAX is imported
+module = importlib.import_module(sys.argv[1])
+traces = []
+field = getattr(module, sys.argv[2])
+setattr(module, sys.argv[2], lambda *a: traces.append(1) or field(*a))  # called only while tracing
+code = main(sys.argv[3:])
+print("RESULT " + json.dumps({"rc": code, "traces": len(traces)}))
+"""
+
+
+@pytest.fixture
+def ddts_child():
+    """`run(cache, cwd, module, name, *argv)`: `ddts ARGV` in a fresh process on the cache
+    folder `cache`, counting the calls of `module.name` (a model function, called only while
+    JAX traces a program); returns {"rc": exit status, "traces": that count}."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    def run(cache: Path, cwd: Path, module: str, name: str, *argv: str) -> dict:
+        root = Path(__file__).resolve().parent.parent
+        env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "EQX_ON_ERROR")}
+        env.update(DDTS_CACHE_DIR=str(cache), PYTHONPATH=str(root))
+        p = subprocess.run([sys.executable, "-c", _TRACE_COUNTING_CHILD, module, name, *argv],
+                           env=env, cwd=cwd, capture_output=True, text=True,
+                           timeout=900)  # fmt: skip
+        assert p.returncode == 0, p.stderr[-3000:]
+        lines = [x for x in p.stdout.splitlines() if x.startswith("RESULT ")]
+        return json.loads(lines[-1][len("RESULT "):])
+
+    return run

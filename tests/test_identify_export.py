@@ -6,12 +6,6 @@ the residual and Jacobian programs instead of tracing the model (a warm six-key 
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -22,30 +16,7 @@ from ddts_jax.io import save_results
 T1, RATE = 0.5, 200.0
 KEYS = ("hydraulics.beta_e", "friction.F_f")
 
-CHILD = r"""
-import json, sys
-from ddts_jax.cli import main, own_process_settings
-own_process_settings(True)  # as the `ddts identify` process sets itself up, before JAX
-import ddts_jax.solving._simulate as S
-traces = []
-field = S.scaled_field
-S.scaled_field = lambda *a: traces.append(1) or field(*a)  # called only while tracing
-code = main(sys.argv[1:])
-print("RESULT " + json.dumps({"rc": code, "traces": len(traces)}))
-"""
-
-
-def _child(cache: Path, cwd: Path, *argv: str) -> dict:
-    root = Path(__file__).resolve().parent.parent
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "EQX_ON_ERROR")}
-    env.update(DDTS_CACHE_DIR=str(cache), PYTHONPATH=str(root))
-    p = subprocess.run([sys.executable, "-c", CHILD, *argv], env=env, cwd=cwd,
-                       capture_output=True, text=True, timeout=900)  # fmt: skip
-    assert p.returncode == 0, p.stderr[-3000:]
-    return json.loads([x for x in p.stdout.splitlines() if x.startswith("RESULT ")][-1][7:])
-
-
-def test_a_later_fit_loads_the_exported_programs(params, command, tmp_path):
+def test_a_later_fit_loads_the_exported_programs(params, command, tmp_path, ddts_child):
     """Two `ddts identify` processes on one cache folder, from two different starts: the
     first traces and exports the residual and Jacobian programs, the second loads them and
     traces nothing of the model; both fits converge to the facility the log came from."""
@@ -62,6 +33,9 @@ def test_a_later_fit_loads_the_exported_programs(params, command, tmp_path):
         for k in KEYS:
             start = ddts.set_value(start, k, float(ddts.get_value(params, k)) * factor)
         ddts.save_params(start, tmp_path / f"init_{name}.toml")
+    def _child(cache, cwd, *argv):
+        return ddts_child(cache, cwd, "ddts_jax.solving._simulate", "scaled_field", *argv)
+
     argv = ["identify", "--log", "log.csv", "--fit", ",".join(KEYS), "--channels", "l_p,dp",
             "--max-iter", "30"]  # fmt: skip
     first = _child(cache, tmp_path, *argv, "--params", "init_a.toml", "--out", "fit_a.toml")

@@ -10,12 +10,6 @@ process loads it from its export.
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -52,30 +46,7 @@ def test_other_values_reuse_the_traced_program(monkeypatch):
     assert first.A.shape == second.A.shape
 
 
-CHILD = r"""
-import json, sys
-from ddts_jax.cli import main, own_process_settings
-own_process_settings(True)  # as the `ddts` process sets itself up, before JAX is imported
-import ddts_jax.analysis._linearize as lin
-traces = []
-field = lin.vector_field
-lin.vector_field = lambda *a: traces.append(1) or field(*a)  # called only while tracing
-code = main(sys.argv[1:])
-print("RESULT " + json.dumps({"rc": code, "traces": len(traces)}))
-"""
-
-
-def _child(cache: Path, cwd: Path, *argv: str) -> dict:
-    root = Path(__file__).resolve().parent.parent
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "EQX_ON_ERROR")}
-    env.update(DDTS_CACHE_DIR=str(cache), PYTHONPATH=str(root))
-    p = subprocess.run([sys.executable, "-c", CHILD, *argv], env=env, cwd=cwd,
-                       capture_output=True, text=True, timeout=900)  # fmt: skip
-    assert p.returncode == 0, p.stderr[-3000:]
-    return json.loads([x for x in p.stdout.splitlines() if x.startswith("RESULT ")][-1][7:])
-
-
-def test_a_later_process_loads_the_exported_linearisation(tmp_path):
+def test_a_later_process_loads_the_exported_linearisation(tmp_path, ddts_child):
     """`ddts modes` twice on one cache folder, the second at another --t0: the first traces
     and exports the operating-point program, the second loads it and traces nothing of the
     model; then `ddts freqresp --method linear` loads the same program.  The second modes
@@ -85,6 +56,10 @@ def test_a_later_process_loads_the_exported_linearisation(tmp_path):
     if not _export.available():
         pytest.skip("jax.export serialization needs flatbuffers")
     cache = tmp_path / "cache"
+
+    def _child(cache, cwd, *argv):
+        return ddts_child(cache, cwd, "ddts_jax.analysis._linearize", "vector_field", *argv)
+
     first = _child(cache, tmp_path, "modes", "--out", "a.csv")
     assert first["rc"] == 0 and first["traces"] > 0, first
     folder = cache / lin.EXPORT_FOLDER
